@@ -1,0 +1,5 @@
+import sys
+
+from facemanifold.cli import main
+
+sys.exit(main())

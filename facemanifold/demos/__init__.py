@@ -1,0 +1,1 @@
+"""Small self-contained demonstrations (figures of the paper)."""

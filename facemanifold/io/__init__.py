@@ -1,0 +1,1 @@
+"""File formats: atomic writes, ground truth, models. No Blender here."""
