@@ -2,7 +2,7 @@
 
 Lengths in millimetres; pixels in the OpenCV convention (origin at the centre of
 the top-left pixel, x right, y down). Camera: ``x_cam = R X_world + t``, OpenCV
-axes (x right, y down, z forward). Head pose: ``X_world = R_head X_head + t_head``.
+axes (x right, y down, z forward). Head pose maps head to camera: ``X_cam = R_head X_head + t_head`` (see facemanifold.geometry).
 """
 
 from __future__ import annotations
