@@ -1,0 +1,1 @@
+"""Code that runs under bpy: the rigged face, scene assembly and rendering."""
