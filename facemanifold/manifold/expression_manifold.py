@@ -1,0 +1,434 @@
+"""One 1-D expression manifold learned with Tensor Voting (paper sections 2 and 3.1).
+
+Training
+--------
+``ExpressionManifold().fit(X)`` takes the deformations X = S - S0 of one
+expression's training frames (n, 126), prepends the zero deformation (neutral,
+L = 0), and
+
+1. runs Tensor Voting on the samples: ``dimensions_`` (Table 1), ``sigma_``;
+2. recovers the manifold coordinate ``L_`` (Training Tasks 1 and 2, eq. 4-5):
+   the samples are linked by a minimum spanning tree grown from the neutral
+   sample (each sample is reached from its nearest already-reached sample, the
+   paper's "recursively move outward"); along every tree edge the geodesic
+   distance is measured by walking the Tensor Voting tangent,
+   ``D = H H^T (X_j - X^k)``, ``X <- X + alpha D``, ``d += |alpha D|``, with the
+   step halved whenever the saliency at the new point drops below
+   ``saliency_drop`` times the saliency at the current one (left the manifold).
+   The walks of all edges run as one batch (one vote query per step). ``L`` is
+   signed along the tangent orientation (propagated from the neutral sample,
+   where it points into the data), so L >= 0 for an expression that starts at
+   neutral and noise near neutral may give small negative values;
+3. samples f_TV by Algorithm 1 (L -> X) on a uniform grid of ``n_curve`` values
+   of L over the training range: ``curve_L_``, ``curve_X_`` and the unit TV
+   tangents ``curve_H_`` there. Between nodes f_TV is the cubic Hermite
+   interpolant of the nodes and their tangents (dX/dL = H since L is arc
+   length). This table is the numpy-only hot path (Blender add-on, tracker).
+
+Inference
+---------
+- ``map_L(L, method="table")``: Algorithm 1 (Inference Task 1). ``"table"``
+  interpolates the Algorithm-1 table; ``"traverse"`` runs Algorithm 1 live:
+  start at the training sample nearest in L, ``X += alpha H (L - L^k)``,
+  ``L^k += alpha (L - L^k)``, re-voting H at every step.
+- ``project(X, method="table")``: Algorithm 2 (Inference Task 2, eq. 7) and
+  the recovered L. ``"traverse"`` is the paper's loop with a fresh vote at
+  every X^k, started at the nearest training sample, stopping when the step is
+  below ``tol`` or ``|X - X^k|`` stops decreasing. ``"table"`` runs the same
+  iteration ``L^{k+1} = L^k + alpha H^T (X - X^k)`` with X^k kept on the learned
+  curve (X^k = f_TV(L^k)) and H^k the voted tangent interpolated from the table,
+  started at the nearest table node. It is a Gauss-Newton search for eq. 7 and is
+  what the model uses per frame (a few microseconds per manifold, numpy only).
+
+References
+----------
+Liao & Medioni, CVPR 2008, eq. 4-7, Algorithms 1 and 2. Mordohai & Medioni,
+JMLR 11 (2010) for Tensor Voting.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from facemanifold.errors import InputError, NotFittedError
+
+
+def default_engine(**kwargs):
+    """The project's Tensor Voting estimator (imported lazily: it is a sibling module)."""
+    try:
+        from facemanifold.tensor_voting import TensorVoting
+    except ImportError as exc:  # pragma: no cover - only while the engine is missing
+        raise NotFittedError(
+            "facemanifold.tensor_voting is not available; pass engine=... to ExpressionManifold"
+        ) from exc
+    return TensorVoting(**kwargs)
+
+
+def _check_X(X: np.ndarray, dim: int | None, name: str = "X") -> np.ndarray:
+    arr = np.asarray(X, dtype=float)
+    if arr.ndim != 2 or (dim is not None and arr.shape[1] != dim):
+        want = f"(n, {dim})" if dim is not None else "(n, D)"
+        raise InputError(f"{name}: expected shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name}: contains NaN or inf")
+    return arr
+
+
+def _unit(V: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(V, axis=-1, keepdims=True)
+    return V / np.where(n > 0, n, 1.0)
+
+
+@dataclass
+class Curve:
+    """The Algorithm-1 table of one or several manifolds (uniform grid in L per manifold).
+
+    Attributes: ``L`` (C, K), ``X`` (C, K, D), ``H`` (C, K, D) unit tangents (dX/dL).
+    """
+
+    L: np.ndarray
+    X: np.ndarray
+    H: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.L.ndim == 1:
+            self.L, self.X, self.H = self.L[None], self.X[None], self.H[None]
+        self.step = self.L[:, 1] - self.L[:, 0]  # (C,)
+        self.step = np.where(self.step > 0, self.step, 1.0)
+
+    @property
+    def n_manifolds(self) -> int:
+        return self.L.shape[0]
+
+    def evaluate(self, L: np.ndarray, *, derivative: bool = False):
+        """f_TV(L) by cubic Hermite interpolation. ``L`` (m, C) -> X (m, C, D)
+        (and the unit tangent (m, C, D) with ``derivative``)."""
+        L = np.asarray(L, dtype=float)
+        C, K = self.L.shape
+        u = (L - self.L[None, :, 0]) / self.step[None]
+        u = np.clip(u, 0.0, K - 1.0)
+        k = np.minimum(np.floor(u).astype(int), K - 2)
+        t = (u - k)[..., None]
+        c = np.broadcast_to(np.arange(C)[None], k.shape)
+        P0, P1 = self.X[c, k], self.X[c, k + 1]
+        M0, M1 = self.H[c, k], self.H[c, k + 1]
+        h = self.step[None, :, None]
+        t2, t3 = t * t, t * t * t
+        X = (2 * t3 - 3 * t2 + 1) * P0 + (t3 - 2 * t2 + t) * h * M0 + (-2 * t3 + 3 * t2) * P1 \
+            + (t3 - t2) * h * M1
+        if not derivative:
+            return X
+        H = _unit((1 - t) * M0 + t * M1)  # the voted tangent, interpolated
+        return X, H
+
+    def project(self, X: np.ndarray, *, alpha: float = 1.0, tol: float = 1e-6,
+                max_iter: int = 30) -> tuple[np.ndarray, np.ndarray]:
+        """Algorithm 2 on the table for every (frame, manifold) pair at once.
+
+        ``X`` (m, D) -> (L (m, C), X_hat (m, C, D)). Started at the nearest node;
+        the step is halved where ``|X - X^k|`` would grow.
+        """
+        X = np.asarray(X, dtype=float)
+        # nearest node: |X|^2 - 2 X.P + |P|^2
+        d2 = (np.einsum("ckd,ckd->ck", self.X, self.X)[None]
+              - 2.0 * np.einsum("md,ckd->mck", X, self.X))
+        k0 = np.argmin(d2, axis=2)
+        L = np.take_along_axis(self.L[None].repeat(len(X), 0), k0[..., None], axis=2)[..., 0]
+        lo, hi = self.L[None, :, 0], self.L[None, :, -1]
+        F, H = self.evaluate(L, derivative=True)
+        R = X[:, None] - F
+        err = np.einsum("mcd,mcd->mc", R, R)
+        a = np.full(L.shape, float(alpha))
+        for _ in range(max_iter):
+            dL = np.einsum("mcd,mcd->mc", H, R)
+            L_new = np.clip(L + a * dL, lo, hi)
+            F_new, H_new = self.evaluate(L_new, derivative=True)
+            R_new = X[:, None] - F_new
+            err_new = np.einsum("mcd,mcd->mc", R_new, R_new)
+            ok = err_new <= err + 1e-15
+            delta = np.where(ok, np.abs(L_new - L), 0.0)
+            L = np.where(ok, L_new, L)
+            F = np.where(ok[..., None], F_new, F)
+            H = np.where(ok[..., None], H_new, H)
+            R = np.where(ok[..., None], R_new, R)
+            err = np.where(ok, err_new, err)
+            a = np.where(ok, np.minimum(a * 1.5, alpha), a * 0.5)
+            if np.all((ok & (delta < tol * self.step[None])) | (a < 1e-6)):
+                break
+        return L, F
+
+
+class ExpressionManifold:
+    """A 1-D deformation manifold of one expression (paper eq. 2, sections 3.1-3.2).
+
+    Parameters (keyword-only; ``__init__`` stores them and does nothing else)
+    ----------
+    sigma : float or None
+        Tensor Voting scale (mm); None lets the engine choose (its ``sigma_``).
+    engine : callable or None
+        ``engine(sigma=..., **tv_kwargs)`` returning a fitted-able Tensor Voting
+        estimator with ``fit``, ``dimensions_``, ``sigma_`` and ``query``. Default:
+        :class:`facemanifold.tensor_voting.TensorVoting`.
+    n_curve : int
+        Nodes of the Algorithm-1 table.
+    alpha : float
+        Initial step length of the traversals (eq. 5, Algorithms 1-2).
+    saliency_drop : float
+        A step is halved when the saliency at the new point falls below this
+        fraction of the saliency at the current point (paper section 3.1).
+    tol : float
+        Convergence threshold of the traversals, relative to ``sigma_``.
+    max_iter : int
+        Iteration cap of each traversal.
+    tv_kwargs : dict or None
+        Extra keyword arguments for the engine.
+
+    Attributes (after ``fit``)
+    ----------
+    samples_ : (n, D) float        the zero deformation, then the rows of X
+    dimensions_ : (n,) int         intrinsic dimension voted at each sample
+    sigma_ : float                 the Tensor Voting scale used
+    tangents_ : (n, D) float       oriented unit tangents at the samples
+    L_ : (n,) float                manifold coordinate (geodesic arc length from neutral)
+    L_max_ : float                 the training maximum (L_scaled = L / L_max_)
+    parent_ : (n,) int             spanning-tree parent of each sample (-1 for neutral)
+    curve_ : Curve                 the Algorithm-1 table
+    """
+
+    def __init__(self, *, sigma: float | None = None, engine: Callable | None = None,
+                 n_curve: int = 101, alpha: float = 0.5, saliency_drop: float = 0.5,
+                 tol: float = 1e-3, max_iter: int = 60, tv_kwargs: dict | None = None) -> None:
+        self.sigma = sigma
+        self.engine = engine
+        self.n_curve = n_curve
+        self.alpha = alpha
+        self.saliency_drop = saliency_drop
+        self.tol = tol
+        self.max_iter = max_iter
+        self.tv_kwargs = tv_kwargs
+
+    # ------------------------------------------------------------------ helpers
+    def _make_engine(self, sigma):
+        factory = self.engine or default_engine
+        return factory(sigma=sigma, **(self.tv_kwargs or {}))
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "curve_"):
+            raise NotFittedError("ExpressionManifold is not fitted; call fit(X) first")
+
+    @property
+    def tv_(self):
+        """The fitted Tensor Voting estimator (refitted from ``samples_`` after a load)."""
+        if getattr(self, "_tv", None) is None:
+            self._check_fitted()
+            self._tv = self._make_engine(self.sigma_).fit(self.samples_)
+        return self._tv
+
+    def _vote(self, Y: np.ndarray, ref: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Unit 1-D tangents (m, D) and saliency (m,) at Y, signs aligned with ``ref``."""
+        q = self.tv_.query(np.asarray(Y, dtype=float), dim=1)
+        H = _unit(np.asarray(q.tangents, dtype=float)[:, :, 0])
+        if ref is not None:
+            s = np.sign(np.einsum("md,md->m", H, ref))
+            H = H * np.where(s == 0, 1.0, s)[:, None]
+        return H, np.asarray(q.saliency, dtype=float)
+
+    def _max_step(self) -> float:
+        return 0.5 * self.sigma_
+
+    # ------------------------------------------------------------------ training
+    def fit(self, X: np.ndarray) -> ExpressionManifold:
+        """Learn the manifold from deformations ``X`` (n, D) of one expression."""
+        X = _check_X(X, None)
+        if len(X) < 3:
+            raise InputError(f"X: need at least 3 samples to learn a manifold, got {len(X)}")
+        # the neutral sample (L = 0) always comes first; samples_[1:] are the rows of X
+        X = np.vstack([np.zeros((1, X.shape[1])), X])
+        self.samples_ = X
+        self._tv = self._make_engine(self.sigma).fit(X)
+        self.dimensions_ = np.asarray(self._tv.dimensions_, dtype=int)
+        self.sigma_ = float(self._tv.sigma_)
+        self._fit_coordinates()
+        self._fit_curve()
+        return self
+
+    def _spanning_tree(self) -> tuple[np.ndarray, np.ndarray]:
+        """Prim's minimum spanning tree from the neutral sample: (order, parent)."""
+        X = self.samples_
+        n = len(X)
+        sq = np.einsum("nd,nd->n", X, X)
+        D2 = np.maximum(sq[:, None] + sq[None] - 2 * X @ X.T, 0.0)
+        parent = np.full(n, -1)
+        best = D2[0].copy()
+        best_from = np.zeros(n, dtype=int)
+        done = np.zeros(n, dtype=bool)
+        done[0] = True
+        order = [0]
+        for _ in range(n - 1):
+            cand = np.where(done, np.inf, best)
+            j = int(np.argmin(cand))
+            done[j] = True
+            parent[j] = best_from[j]
+            order.append(j)
+            closer = D2[j] < best
+            best = np.where(closer, D2[j], best)
+            best_from = np.where(closer, j, best_from)
+        return np.array(order), parent
+
+    def _fit_coordinates(self) -> None:
+        """Training Tasks 1-2: geodesic walks along the tree edges, L = signed arc length."""
+        X = self.samples_
+        n = len(X)
+        order, parent = self._spanning_tree()
+        H, _ = self._vote(X)
+        # orientation: at neutral, towards the data; then propagated along the tree
+        away = X.mean(axis=0) - X[0]
+        if H[0] @ away < 0:
+            H[0] = -H[0]
+        for j in order[1:]:
+            if H[j] @ H[parent[j]] < 0:
+                H[j] = -H[j]
+        self.tangents_ = H
+        self.parent_ = parent
+        edges = order[1:]
+        inc, _ = self.walk(X[parent[edges]], X[edges], H[parent[edges]])
+        L = np.zeros(n)
+        for e, j in enumerate(edges):
+            L[j] = L[parent[j]] + inc[e]
+        self.L_ = L
+        self.L_max_ = float(max(L.max(), 1e-12))
+
+    def walk(self, start: np.ndarray, target: np.ndarray, h0: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Training Task 1 (eq. 4-5) for a batch of (start, target) pairs.
+
+        Returns the signed tangential displacement (m,) (its absolute value is the
+        geodesic length walked, d_Geo) and the end points (m, D). ``h0`` orients the
+        tangent at each start.
+        """
+        Xk = np.array(start, dtype=float)
+        T = np.asarray(target, dtype=float)
+        m = len(Xk)
+        Hk, Sk = self._vote(Xk, ref=h0)
+        signed = np.zeros(m)
+        a = np.full(m, 1.0)
+        active = np.ones(m, dtype=bool)
+        eps = self.tol * self.sigma_
+        cap = self._max_step()
+        for _ in range(self.max_iter):
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            proj = np.einsum("md,md->m", Hk[idx], T[idx] - Xk[idx])  # H^T (X_j - X^k)
+            step = a[idx] * proj
+            step = np.clip(step, -cap, cap)
+            done = (np.abs(proj) < eps) | (np.linalg.norm(T[idx] - Xk[idx], axis=1) < eps)
+            cand = Xk[idx] + step[:, None] * Hk[idx]
+            Hc, Sc = self._vote(cand, ref=Hk[idx])
+            accept = (Sc >= self.saliency_drop * Sk[idx]) | (a[idx] < 1e-3)
+            accept &= ~done
+            acc = idx[accept]
+            Xk[acc] = cand[accept]
+            Hk[acc], Sk[acc] = Hc[accept], Sc[accept]
+            signed[acc] += step[accept]
+            a[idx[~accept & ~done]] *= 0.5
+            a[acc] = np.minimum(1.0, a[acc] * 2.0)
+            active[idx[done]] = False
+        return signed, Xk
+
+    def _fit_curve(self) -> None:
+        """Sample Algorithm 1 on a uniform grid of L over the training range."""
+        grid = np.linspace(self.L_.min(), self.L_.max(), self.n_curve)
+        X, H = self._algorithm1(grid)
+        self.curve_ = Curve(grid, X, H)
+
+    def _algorithm1(self, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Algorithm 1, live Tensor Voting, batched: L (m,) -> X (m, D), tangents (m, D)."""
+        L = np.asarray(L, dtype=float)
+        i0 = np.argmin(np.abs(L[:, None] - self.L_[None]), axis=1)
+        Xk = self.samples_[i0].copy()
+        Lk = self.L_[i0].copy()
+        Hk, Sk = self._vote(Xk, ref=self.tangents_[i0])
+        eps = self.tol * self.sigma_
+        a = np.full(len(L), self.alpha)
+        cap = self._max_step()
+        for _ in range(self.max_iter):
+            idx = np.flatnonzero(np.abs(L - Lk) >= eps)
+            if idx.size == 0:
+                break
+            dL = np.clip(a[idx] * (L[idx] - Lk[idx]), -cap, cap)
+            cand = Xk[idx] + dL[:, None] * Hk[idx]
+            Hc, Sc = self._vote(cand, ref=Hk[idx])
+            accept = (Sc >= self.saliency_drop * Sk[idx]) | (a[idx] < 1e-3)
+            acc = idx[accept]
+            Xk[acc], Lk[acc] = cand[accept], Lk[acc] + dL[accept]
+            Hk[acc], Sk[acc] = Hc[accept], Sc[accept]
+            a[idx[~accept]] *= 0.5
+            a[acc] = np.minimum(self.alpha, a[acc] * 2.0)
+        return Xk, Hk
+
+    # ------------------------------------------------------------------ inference
+    def scale(self, L: np.ndarray) -> np.ndarray:
+        """L -> L / L_max_ (the paper's [0, 1] display scale)."""
+        self._check_fitted()
+        return np.asarray(L, dtype=float) / self.L_max_
+
+    def map_L(self, L: np.ndarray | float, *, method: str = "table") -> np.ndarray:
+        """Algorithm 1: manifold coordinate(s) -> deformation(s). (m,) -> (m, D); scalar -> (D,)."""
+        self._check_fitted()
+        L_arr = np.atleast_1d(np.asarray(L, dtype=float))
+        if L_arr.ndim != 1 or not np.all(np.isfinite(L_arr)):
+            raise InputError(f"L: expected finite scalar or (m,) values, got shape {np.shape(L)}")
+        if method == "table":
+            X = self.curve_.evaluate(L_arr[:, None])[:, 0]
+        elif method == "traverse":
+            X, _ = self._algorithm1(L_arr)
+        else:
+            raise InputError(f"method: expected 'table' or 'traverse', got {method!r}")
+        return X[0] if np.ndim(L) == 0 else X
+
+    def project(self, X: np.ndarray, *, method: str = "table") -> tuple[np.ndarray, np.ndarray]:
+        """Algorithm 2: (m, D) or (D,) -> (X_hat like X, L (m,) or scalar)."""
+        self._check_fitted()
+        single = np.ndim(X) == 1
+        Xa = _check_X(np.atleast_2d(X), self.samples_.shape[1])
+        if method == "table":
+            L, Xh = self.curve_.project(Xa)
+            L, Xh = L[:, 0], Xh[:, 0]
+        elif method == "traverse":
+            Xh, L = self._algorithm2(Xa)
+        else:
+            raise InputError(f"method: expected 'table' or 'traverse', got {method!r}")
+        return (Xh[0], float(L[0])) if single else (Xh, L)
+
+    def _algorithm2(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Algorithm 2 with a fresh vote at every X^k (the paper's loop), batched."""
+        d2 = ((X[:, None] - self.samples_[None]) ** 2).sum(-1)
+        i0 = np.argmin(d2, axis=1)
+        Xk = self.samples_[i0].copy()
+        Lk = self.L_[i0].copy()
+        Hk, Sk = self._vote(Xk, ref=self.tangents_[i0])
+        err = np.linalg.norm(X - Xk, axis=1)
+        a = np.full(len(X), 1.0)
+        active = np.ones(len(X), dtype=bool)
+        eps = self.tol * self.sigma_
+        cap = self._max_step()
+        for _ in range(self.max_iter):
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            step = np.clip(a[idx] * np.einsum("md,md->m", Hk[idx], X[idx] - Xk[idx]), -cap, cap)
+            cand = Xk[idx] + step[:, None] * Hk[idx]
+            Hc, Sc = self._vote(cand, ref=Hk[idx])
+            e_c = np.linalg.norm(X[idx] - cand, axis=1)
+            accept = (e_c < err[idx]) & ((Sc >= self.saliency_drop * Sk[idx]) | (a[idx] < 1e-3))
+            acc = idx[accept]
+            Xk[acc], Lk[acc], err[acc] = cand[accept], Lk[acc] + step[accept], e_c[accept]
+            Hk[acc], Sk[acc] = Hc[accept], Sc[accept]
+            a[idx[~accept]] *= 0.5
+            stop = (np.abs(step) < eps) | (err[idx] < eps) | (a[idx] < 1e-4)
+            active[idx[stop]] = False
+        return Xk, Lk
