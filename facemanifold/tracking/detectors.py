@@ -1,0 +1,417 @@
+"""Per-landmark detectors trained on rendered frames (paper section 4, "feature detectors").
+
+Every detector works in a *canonical frame*: the image is warped by the similarity that
+maps the current landmark estimate onto a reference 2-D shape (mean training shape), so
+a detector sees each landmark at one scale and in-plane rotation (as in CLM/OpenFace
+patch experts). Appearance changes with out-of-plane rotation are handled by
+``n_views`` yaw bins, each with its own detectors.
+
+Two detector types (``method``):
+
+``"linear"`` (default)
+    A linear patch expert on contrast-normalised intensity patches (zero mean, unit
+    norm), trained by ridge regression to a Gaussian response peaked at the true
+    landmark over all offsets of a search window (a correlation filter in normalised
+    patch space). Evaluated densely with ``cv2.matchTemplate(TM_CCOEFF_NORMED)``:
+    since normalised patches have zero mean, ``w . x_hat + b = |w~| NCC(w, x) + b``.
+``"boost"``
+    The paper's choice: Real AdaBoost (``cv2.ml.Boost``, depth-2 trees) on the same
+    normalised patches, positives within 1 px of the landmark, negatives >= 3 px away,
+    evaluated at every offset of the search window.
+
+Parameters are saved as NPZ with ``allow_pickle=False`` (boosted models as the YAML text
+of ``cv2.ml`` FileStorage, held in string arrays), never as pickles.
+
+References
+----------
+Liao & Medioni, CVPR 2008, section 4 (boosted, nested feature detectors [12]);
+Algorithm 3 ("u^ <- use feature detector at u~").
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from facemanifold.errors import FileFormatError, InputError, NotFittedError
+from facemanifold.geometry import check_points
+from facemanifold.io.atomic import atomic_temp_path
+from facemanifold.tracking.optical_flow import to_gray
+
+FORMAT = "facemanifold.detectors"
+VERSION = 1
+
+
+def similarity_fit(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Least-squares 2-D similarity (2, 3) mapping ``src`` (n, 2) onto ``dst`` (n, 2) (Umeyama)."""
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, float)
+    w = w / w.sum()
+    ms, md = w @ src, w @ dst
+    a, b = src - ms, dst - md
+    var = float(w @ np.sum(a * a, axis=1))
+    c = float(w @ np.sum(a * b, axis=1))  # sum a.b
+    s = float(w @ (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))  # sum a x b
+    A = np.array([[c, -s], [s, c]]) / max(var, 1e-12)
+    return np.column_stack([A, md - A @ ms])
+
+
+def apply_affine(M: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ M[:, :2].T + M[:, 2]
+
+
+def invert_affine(M: np.ndarray) -> np.ndarray:
+    A = np.linalg.inv(M[:, :2])
+    return np.column_stack([A, -A @ M[:, 2]])
+
+
+def normalised_windows(region: np.ndarray, p: int) -> np.ndarray:
+    """All p x p windows of ``region`` (H, W) as zero-mean unit-norm vectors (H-p+1, W-p+1, p*p)."""
+    win = np.lib.stride_tricks.sliding_window_view(region, (p, p))
+    v = win.reshape(win.shape[0], win.shape[1], p * p).astype(np.float64)
+    v = v - v.mean(axis=2, keepdims=True)
+    v /= np.linalg.norm(v, axis=2, keepdims=True) + 1e-6
+    return v
+
+
+@dataclass
+class Detections:
+    """points : (n, 2) image pixels; confidence : (n,) in [0, 1]; canonical_scale : float
+    (canonical pixels per image pixel)."""
+
+    points: np.ndarray
+    confidence: np.ndarray
+    canonical_scale: float
+
+
+class LandmarkDetectors:
+    """Per-landmark detectors (sklearn-style: ``__init__`` stores, ``fit`` learns).
+
+    Parameters
+    ----------
+    method : {'linear', 'boost'}
+    patch_size : int
+        Odd patch side in canonical pixels.
+    train_radius : int
+        Offsets (canonical px) seen in training; detection searches up to this radius.
+    sigma : float
+        Width (px) of the Gaussian target response (linear).
+    ridge : float
+        Ridge regulariser (linear), relative to the mean feature energy.
+    n_views : int
+        Yaw bins (1 or 3): frontal, and turned left/right beyond ``view_yaw`` degrees.
+    view_yaw : float
+    weak_count : int
+        Boosting rounds (boost).
+    """
+
+    def __init__(self, *, method: str = "linear", patch_size: int = 11, train_radius: int = 6,
+                 sigma: float = 1.0, ridge: float = 0.05, n_views: int = 3,
+                 view_yaw: float = 15.0, weak_count: int = 40, seed: int = 0):
+        self.method = method
+        self.patch_size = patch_size
+        self.train_radius = train_radius
+        self.sigma = sigma
+        self.ridge = ridge
+        self.n_views = n_views
+        self.view_yaw = view_yaw
+        self.weak_count = weak_count
+        self.seed = seed
+
+    # ------------------------------------------------------------------ fitting
+    def _check_params(self):
+        if self.method not in ("linear", "boost"):
+            raise InputError(f"unknown detector method {self.method!r} (use 'linear' or 'boost')")
+        if self.patch_size < 3 or self.patch_size % 2 == 0:
+            raise InputError(f"patch_size must be odd and >= 3, got {self.patch_size}")
+        if self.n_views not in (1, 3):
+            raise InputError(f"n_views must be 1 or 3, got {self.n_views}")
+
+    def view_of(self, yaw_deg: float) -> int:
+        if self.n_views == 1:
+            return 0
+        if yaw_deg < -self.view_yaw:
+            return 1
+        if yaw_deg > self.view_yaw:
+            return 2
+        return 0
+
+    def fit(self, images, landmarks_2d: np.ndarray, yaw_deg: np.ndarray | None = None,
+            visible: np.ndarray | None = None) -> LandmarkDetectors:
+        """Train from frames and their ground-truth 2-D landmarks.
+
+        Parameters
+        ----------
+        images : sequence of (h, w) or (h, w, 3) uint8
+        landmarks_2d : (F, n, 2) float
+        yaw_deg : (F,) float, optional
+            Ground-truth yaw of each frame, for the view bins (default 0).
+        visible : (F, n) bool, optional
+            Occluded landmarks are not used as training samples.
+        """
+        self._check_params()
+        L = np.asarray(landmarks_2d, dtype=float)
+        if L.ndim != 3 or L.shape[2] != 2 or len(L) != len(images) or len(L) == 0:
+            raise InputError(f"landmarks_2d must be (F, n, 2) with F = {len(images)} frames")
+        F, n, _ = L.shape
+        yaw = np.zeros(F) if yaw_deg is None else np.asarray(yaw_deg, float)
+        vis = np.ones((F, n), bool) if visible is None else np.asarray(visible, bool)
+        rng = np.random.default_rng(self.seed)
+        # reference shape: generalised Procrustes mean at the median training scale
+        ref = L[0] - L[0].mean(0)
+        for _ in range(4):
+            aligned = np.array([apply_affine(similarity_fit(s, ref), s) for s in L])
+            ref = aligned.mean(0)
+            ref -= ref.mean(0)
+            ref /= np.sqrt((ref**2).sum(1).mean())
+        sizes = np.sqrt(((L - L.mean(1, keepdims=True)) ** 2).sum(2).mean(1))
+        ref *= float(np.median(sizes))
+        margin = self.patch_size // 2 + self.train_radius + 6
+        ref = ref - ref.min(0) + margin
+        self.ref_shape_ = ref
+        self.canvas_size_ = (int(np.ceil(ref[:, 0].max() + margin)), int(np.ceil(ref[:, 1].max() + margin)))
+        p, r = self.patch_size, self.train_radius
+        feats: list[list[list[np.ndarray]]] = [[[] for _ in range(n)] for _ in range(self.n_views)]
+        targets: list[list[list[np.ndarray]]] = [[[] for _ in range(n)] for _ in range(self.n_views)]
+        oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
+        dist2 = (ox**2 + oy**2).ravel()
+        for f in range(F):
+            gray = to_gray(images[f])
+            # jitter the warp a little: the tracker's warp is never exact
+            M = similarity_fit(L[f], ref)
+            ang = rng.normal(0, np.deg2rad(3.0))
+            sc = 1.0 + rng.normal(0, 0.03)
+            c = ref.mean(0)
+            J = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]]) * sc
+            Mj = np.column_stack([J @ M[:, :2], J @ (M[:, 2] - c) + c])
+            canon = cv2.warpAffine(gray, Mj, self.canvas_size_, flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+            cpos = apply_affine(Mj, L[f])
+            v = self.view_of(yaw[f])
+            for i in range(n):
+                if not vis[f, i]:
+                    continue
+                side = p + 2 * r
+                region = cv2.getRectSubPix(canon, (side, side), (float(cpos[i, 0]), float(cpos[i, 1])))
+                X = normalised_windows(region, p).reshape(-1, p * p)
+                if self.method == "linear":
+                    y = np.exp(-0.5 * dist2 / self.sigma**2)
+                    keep = (dist2 <= 4) | (rng.random(len(dist2)) < 0.35)
+                else:
+                    y = np.where(dist2 <= 1, 1.0, np.where(dist2 >= 9, -1.0, 0.0))
+                    keep = (y > 0) | ((y < 0) & (rng.random(len(dist2)) < 0.12))
+                feats[v][i].append(X[keep])
+                targets[v][i].append(y[keep])
+        self.weights_ = np.zeros((self.n_views, n, p, p), np.float32)
+        self.bias_ = np.zeros((self.n_views, n))
+        self.gain_ = np.ones((self.n_views, n))
+        self.trained_ = np.zeros((self.n_views, n), bool)
+        self.boost_ = [[None] * n for _ in range(self.n_views)]
+        for v in range(self.n_views):
+            for i in range(n):
+                if not feats[v][i]:
+                    continue
+                X = np.concatenate(feats[v][i])
+                y = np.concatenate(targets[v][i])
+                if self.method == "linear":
+                    self._fit_linear(v, i, X, y)
+                else:
+                    self._fit_boost(v, i, X, y)
+                self.trained_[v, i] = True
+        # a view with no data borrows the frontal detectors
+        for v in range(1, self.n_views):
+            for i in range(n):
+                if not self.trained_[v, i] and self.trained_[0, i]:
+                    self.weights_[v, i] = self.weights_[0, i]
+                    self.bias_[v, i], self.gain_[v, i] = self.bias_[0, i], self.gain_[0, i]
+                    self.boost_[v][i] = self.boost_[0][i]
+                    self.trained_[v, i] = True
+        if not self.trained_[0].all():
+            missing = np.nonzero(~self.trained_[0])[0].tolist()
+            raise InputError(f"no training samples for landmarks {missing}")
+        return self
+
+    def _fit_linear(self, v, i, X, y):
+        p = self.patch_size
+        Xa = np.column_stack([X, np.ones(len(X))])
+        A = Xa.T @ Xa
+        lam = self.ridge * np.trace(A[:-1, :-1]) / (p * p)
+        A[:-1, :-1] += lam * np.eye(p * p)
+        sol = np.linalg.solve(A, Xa.T @ y)
+        w = sol[:-1].reshape(p, p)
+        self.weights_[v, i] = w.astype(np.float32)
+        self.bias_[v, i] = sol[-1]
+        self.gain_[v, i] = float(np.linalg.norm(w - w.mean()))
+
+    def _fit_boost(self, v, i, X, y):
+        keep = y != 0
+        bst = cv2.ml.Boost_create()
+        bst.setBoostType(cv2.ml.BOOST_REAL)
+        bst.setWeakCount(self.weak_count)
+        bst.setMaxDepth(2)
+        bst.setUseSurrogates(False)
+        bst.train(X[keep].astype(np.float32), cv2.ml.ROW_SAMPLE, (y[keep] > 0).astype(np.int32))
+        self.boost_[v][i] = bst
+
+    # ------------------------------------------------------------------ detection
+    def _check_fitted(self):
+        if not hasattr(self, "ref_shape_"):
+            raise NotFittedError("LandmarkDetectors used before fit() or load()")
+
+    @property
+    def n_landmarks(self) -> int:
+        self._check_fitted()
+        return len(self.ref_shape_)
+
+    def canonical_warp(self, predicted: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """Similarity (2, 3) image -> canonical frame from the current landmark estimate."""
+        return similarity_fit(predicted, self.ref_shape_, weights)
+
+    def detect(self, image: np.ndarray, predicted: np.ndarray, *, search_radius: int | None = None,
+               yaw_deg: float = 0.0, prior_sigma: float | None = None,
+               weights: np.ndarray | None = None) -> Detections:
+        """Search a window around each predicted landmark; return refined positions.
+
+        Parameters
+        ----------
+        image : (h, w) or (h, w, 3) uint8
+        predicted : (n, 2) float
+            Current landmark estimate (LK or reprojection), image pixels.
+        search_radius : int, optional
+            Half-size of the search window in canonical pixels (default ``train_radius``).
+        yaw_deg : float
+            Current yaw estimate (selects the view).
+        prior_sigma : float, optional
+            Gaussian preference (canonical px) for positions near the prediction.
+        weights : (n,) float, optional
+            Landmark weights for the canonical warp (e.g. visibility).
+
+        Returns
+        -------
+        Detections
+        """
+        self._check_fitted()
+        pred = check_points(predicted, 2, "predicted landmarks")
+        n = self.n_landmarks
+        if len(pred) != n:
+            raise InputError(f"expected {n} predicted landmarks, got {len(pred)}")
+        gray = to_gray(image)
+        rad = self.train_radius if search_radius is None else int(search_radius)
+        p = self.patch_size
+        M = self.canonical_warp(pred, weights)
+        Minv = invert_affine(M)
+        scale = float(np.sqrt(abs(np.linalg.det(M[:, :2]))))
+        canon = cv2.warpAffine(gray, M, self.canvas_size_, flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        cpred = apply_affine(M, pred)
+        v = self.view_of(yaw_deg)
+        side = p + 2 * rad
+        oy, ox = np.mgrid[-rad:rad + 1, -rad:rad + 1]
+        prior = None
+        if prior_sigma:
+            prior = np.exp(-0.5 * (ox**2 + oy**2) / prior_sigma**2)
+        out = np.empty((n, 2))
+        conf = np.empty(n)
+        for i in range(n):
+            region = cv2.getRectSubPix(canon, (side, side), (float(cpred[i, 0]), float(cpred[i, 1])))
+            if self.method == "linear":
+                ncc = cv2.matchTemplate(region, self.weights_[v, i], cv2.TM_CCOEFF_NORMED)
+                resp = self.gain_[v, i] * ncc + self.bias_[v, i]
+            else:
+                X = normalised_windows(region, p).reshape(-1, p * p).astype(np.float32)
+                _, raw = self.boost_[v][i].predict(X, flags=cv2.ml.STAT_MODEL_RAW_OUTPUT)
+                resp = 1.0 / (1.0 + np.exp(-raw.reshape(2 * rad + 1, 2 * rad + 1)))
+            score = resp if prior is None else resp * prior
+            k = int(np.argmax(score))
+            yk, xk = divmod(k, score.shape[1])
+            dx, dy = _subpixel(score, xk, yk)
+            out[i] = cpred[i] + (xk - rad + dx, yk - rad + dy)
+            conf[i] = min(max(float(resp[yk, xk]), 0.0), 1.0)
+        return Detections(points=apply_affine(Minv, out), confidence=conf, canonical_scale=scale)
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the detectors as NPZ (``allow_pickle=False`` readable), atomically."""
+        self._check_fitted()
+        arrays = dict(
+            format=np.array(FORMAT), version=np.array(VERSION), method=np.array(self.method),
+            params=np.array([self.patch_size, self.train_radius, self.n_views, self.weak_count,
+                             self.seed]),
+            fparams=np.array([self.sigma, self.ridge, self.view_yaw]),
+            ref_shape=self.ref_shape_, canvas_size=np.array(self.canvas_size_),
+            weights=self.weights_, bias=self.bias_, gain=self.gain_, trained=self.trained_,
+        )
+        if getattr(self, "neutral_shape_", None) is not None:
+            arrays["neutral_shape"] = self.neutral_shape_
+        if self.method == "boost":
+            texts = []
+            with tempfile.TemporaryDirectory() as tmp:
+                for v in range(self.n_views):
+                    for i in range(len(self.ref_shape_)):
+                        f = Path(tmp) / f"b{v}_{i}.yml"
+                        self.boost_[v][i].save(str(f))
+                        texts.append(f.read_text())
+            arrays["boost_yaml"] = np.array(texts)
+        with atomic_temp_path(Path(path).with_suffix(".npz")) as tmp:
+            np.savez_compressed(tmp, **arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> LandmarkDetectors:
+        """Read detectors written by :meth:`save` (no pickles are ever loaded)."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileFormatError(f"detectors file not found: {path}")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                d = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as exc:
+            raise FileFormatError(f"{path}: not a readable NPZ file ({exc})") from None
+        if str(d.get("format", "")) != FORMAT or int(d.get("version", -1)) != VERSION:
+            raise FileFormatError(f"{path}: not a facemanifold detectors file (version {VERSION})")
+        try:
+            ps, tr, nv, wc, seed = (int(x) for x in d["params"])
+            sigma, ridge, vy = (float(x) for x in d["fparams"])
+            det = cls(method=str(d["method"]), patch_size=ps, train_radius=tr, sigma=sigma,
+                      ridge=ridge, n_views=nv, view_yaw=vy, weak_count=wc, seed=seed)
+            det._check_params()
+            det.ref_shape_ = np.asarray(d["ref_shape"], float)
+            det.canvas_size_ = tuple(int(x) for x in d["canvas_size"])
+            det.weights_ = np.asarray(d["weights"], np.float32)
+            det.bias_, det.gain_ = d["bias"], d["gain"]
+            det.trained_ = d["trained"]
+            det.neutral_shape_ = d.get("neutral_shape")
+            n = len(det.ref_shape_)
+            if det.weights_.shape != (nv, n, ps, ps):
+                raise FileFormatError(f"{path}: detector weights have shape {det.weights_.shape}")
+            det.boost_ = [[None] * n for _ in range(nv)]
+            if det.method == "boost":
+                texts = list(d["boost_yaml"])
+                with tempfile.TemporaryDirectory() as tmp:
+                    for k, text in enumerate(texts):
+                        f = Path(tmp) / f"b{k}.yml"
+                        f.write_text(str(text))
+                        det.boost_[k // n][k % n] = cv2.ml.Boost_load(str(f))
+        except (KeyError, ValueError, TypeError, cv2.error) as exc:
+            raise FileFormatError(f"{path}: malformed detectors file ({exc})") from None
+        return det
+
+
+def _subpixel(score: np.ndarray, x: int, y: int) -> tuple[float, float]:
+    """Parabolic peak refinement in x and y (0 at the border)."""
+    h, w = score.shape
+    dx = dy = 0.0
+    if 0 < x < w - 1:
+        a, b, c = score[y, x - 1], score[y, x], score[y, x + 1]
+        den = a - 2 * b + c
+        if den < 0:
+            dx = min(max(0.5 * float(a - c) / float(den), -0.5), 0.5)
+    if 0 < y < h - 1:
+        a, b, c = score[y - 1, x], score[y, x], score[y + 1, x]
+        den = a - 2 * b + c
+        if den < 0:
+            dy = min(max(0.5 * float(a - c) / float(den), -0.5), 0.5)
+    return dx, dy
