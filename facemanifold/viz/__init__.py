@@ -1,0 +1,1 @@
+"""Pictures for people: contact sheets and figures (matplotlib / OpenCV, no Blender)."""

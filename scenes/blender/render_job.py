@@ -1,0 +1,571 @@
+"""Render one scene spec under bpy and write its ground truth (run in a child process).
+
+    python -m scenes.blender.render_job --spec SPEC.toml --out STAGING_DIR
+        [--quality preview|eval] [--gt-only] [--frames-png] [--markers] [--max-frames N]
+
+``facemanifold render`` (facemanifold/render.py) starts this in a child process,
+because Blender can abort the whole process, and moves the outputs from the
+staging folder into place only when this exits 0. Protocol on stdout:
+``@@progress DONE TOTAL`` per frame, ``@@error KIND MESSAGE`` on failure (exit 2 for
+bad input, 1 for anything else). Blender's own chatter goes to stdout too.
+
+World frame: Blender's world in mm (X right, Y forward (depth), Z up). The camera sits
+at the origin looking along +Y, so world -> OpenCV camera is x = X, y = -Z, z = Y.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from facemanifold.errors import FaceManifoldError, InputError
+from facemanifold.geometry import project
+from facemanifold.io.atomic import write_json
+from facemanifold.io.groundtruth import Camera, GroundTruth, save_groundtruth
+from facemanifold.landmarks import EXPRESSIONS, IBUG68_INDICES, LANDMARK_NAMES, N_LANDMARKS
+from facemanifold.scenespec import SceneSpec, load_spec, spec_summary
+from scenes.blender import conventions as cv
+
+#: The camera: at the world origin, looking along world +Y, up = world +Z (OpenCV R, t; mm).
+R_CAM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+T_CAM = np.zeros(3)
+
+QUALITY = {
+    # samples, denoise, light bounces (max, diffuse, glossy)
+    "preview": {"samples": 1, "denoise": False, "bounces": (2, 1, 1)},
+    "eval": {"samples": 12, "denoise": False, "bounces": (4, 2, 2)},
+}
+MARKER_SAMPLES = 16
+VISIBILITY_EPS_MM = 0.5  # a landmark is visible if nothing is hit before (distance - this)
+FACE_MODULE_ENV = "FACEMANIFOLD_FACE_BUILDER"  # dev/test override of the face module
+
+
+def emit(kind: str, *parts) -> None:
+    print(f"@@{kind} " + " ".join(str(p) for p in parts), flush=True)
+
+
+# --------------------------------------------------------------------------- imported face
+
+
+class ImportedFace:
+    """A static face mesh from a file (head frame, mm) with 42 landmark vertex indices.
+
+    Same interface as ``face_builder.FaceRig``; it has no expression rig.
+    """
+
+    def __init__(self, face_spec):
+        import bpy
+        import trimesh
+
+        try:
+            mesh = trimesh.load(face_spec.mesh, force="mesh", process=False)
+        except Exception as exc:  # noqa: BLE001 - any loader failure is a bad input file
+            raise InputError(f"face.mesh: cannot read {face_spec.mesh} ({exc})") from None
+        verts_mm = np.asarray(mesh.vertices, dtype=float)
+        faces = np.asarray(mesh.faces, dtype=np.int64)
+        if len(verts_mm) == 0 or len(faces) == 0:
+            raise InputError(f"face.mesh: {face_spec.mesh} has no triangles")
+        try:
+            doc = json.loads(Path(face_spec.landmarks).read_text(encoding="utf-8"))
+            idx = np.asarray(doc["vertex_indices"], dtype=np.int64)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"face.landmarks: {face_spec.landmarks} needs "
+                             f'{{"vertex_indices": [42 ints]}} ({exc})') from None
+        if idx.shape != (N_LANDMARKS,) or idx.min() < 0 or idx.max() >= len(verts_mm):
+            raise InputError(f"face.landmarks: need {N_LANDMARKS} vertex indices in "
+                             f"[0, {len(verts_mm)}), got shape {idx.shape}")
+        self._verts_mm, self._faces = verts_mm, faces
+        self.landmark_vertex_indices = idx
+        local = cv.head_mm_to_root_local_m(verts_mm)
+        me = bpy.data.meshes.new("imported_face")
+        me.from_pydata(local.tolist(), [], faces.tolist())
+        me.update()
+        self.root = bpy.data.objects.new("face_root", None)
+        self.skin = bpy.data.objects.new("face_skin", me)
+        bpy.context.scene.collection.objects.link(self.root)
+        bpy.context.scene.collection.objects.link(self.skin)
+        self.skin.parent = self.root
+        self.objects = [self.skin]
+        mat = bpy.data.materials.new("imported_face")
+        mat.use_nodes = True
+        bsdf = mat.node_tree.nodes["Principled BSDF"]
+        bsdf.inputs["Base Color"].default_value = (0.75, 0.57, 0.47, 1.0)
+        if face_spec.texture is not None:
+            uv = getattr(mesh.visual, "uv", None)
+            if uv is None or len(uv) != len(verts_mm):
+                raise InputError(f"face.texture: {face_spec.mesh} has no per-vertex UVs")
+            try:
+                img = bpy.data.images.load(str(face_spec.texture), check_existing=False)
+                img.pixels[0]  # force the load now: a bad image fails here, not mid-render
+            except (RuntimeError, IndexError) as exc:
+                raise InputError(f"face.texture: cannot load image {face_spec.texture} ({exc})") from None
+            layer = me.uv_layers.new(name="UVMap")
+            loop_uv = np.asarray(uv, dtype=float)[[lp.vertex_index for lp in me.loops]]
+            layer.data.foreach_set("uv", loop_uv.astype(np.float32).ravel())
+            tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
+            tex.image = img
+            mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+        me.materials.append(mat)
+
+    def set_activations(self, values: dict) -> None:
+        if any(float(v) != 0.0 for v in values.values()):
+            raise InputError("expressions: an imported face has no expression rig")
+
+    def insert_keyframes(self, frame: int, values: dict) -> None:
+        self.set_activations(values)
+
+    def landmarks_head_mm(self, depsgraph=None) -> np.ndarray:
+        return self._verts_mm[self.landmark_vertex_indices].copy()
+
+    def neutral_mesh_head_mm(self):
+        return self._verts_mm.copy(), self._faces.copy()
+
+
+def build_face_rig(spec: SceneSpec):
+    if spec.face.asset == "imported":
+        return ImportedFace(spec.face)
+    import importlib
+
+    module = importlib.import_module(os.environ.get(FACE_MODULE_ENV) or "scenes.blender.face_builder")
+    return module.build_face()
+
+
+# --------------------------------------------------------------------------- scene set-up
+
+
+def setup_scene(spec: SceneSpec, quality: str, markers: bool):
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    r = scene.render
+    r.engine = "CYCLES"
+    r.resolution_x, r.resolution_y = spec.camera.width, spec.camera.height
+    r.resolution_percentage = 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    r.fps = max(1, int(round(spec.fps)))
+    r.fps_base = r.fps / spec.fps
+    r.use_motion_blur = False
+    r.use_persistent_data = True  # keep the synced scene between frames
+    r.threads_mode = "FIXED"
+    r.threads = max(1, os.cpu_count() or 1)
+    r.image_settings.file_format = "PNG"
+    r.image_settings.color_mode = "RGB"
+    r.image_settings.color_depth = "8"
+    r.image_settings.compression = 15
+    r.film_transparent = False
+    scene.frame_start, scene.frame_end = 0, spec.frames - 1
+    c = scene.cycles
+    c.device = "CPU"
+    q = QUALITY[quality]
+    c.samples = MARKER_SAMPLES if markers else q["samples"]
+    c.use_adaptive_sampling = False
+    c.use_denoising = bool(q["denoise"]) and not markers
+    c.max_bounces, c.diffuse_bounces, c.glossy_bounces = q["bounces"]
+    c.transmission_bounces = 2
+    c.transparent_max_bounces = 4
+    c.volume_bounces = 0
+    c.caustics_reflective = c.caustics_refractive = False
+    c.seed = spec.seed
+    if markers:  # linear, unclipped pixel values for the centroid test; camera rays only
+        c.max_bounces = c.diffuse_bounces = c.glossy_bounces = c.transmission_bounces = 0
+        scene.view_settings.view_transform = "Standard"
+        scene.view_settings.look = "None"
+    return scene
+
+
+def setup_camera(scene, spec: SceneSpec):
+    import bpy
+    from mathutils import Matrix
+
+    data = bpy.data.cameras.new("camera")
+    data.sensor_fit = "HORIZONTAL"  # sensor width spans the image width, as in CameraSpec.K
+    data.sensor_width = spec.camera.sensor_width_mm
+    data.lens = spec.camera.lens_mm
+    data.shift_x = data.shift_y = 0.0
+    data.clip_start = spec.camera.clip_start_mm * cv.M_PER_MM
+    data.clip_end = spec.camera.clip_end_mm * cv.M_PER_MM
+    cam = bpy.data.objects.new("camera", data)
+    scene.collection.objects.link(cam)
+    cam.matrix_world = Matrix(cv.camera_matrix_world(R_CAM, T_CAM).tolist())
+    scene.camera = cam
+    bpy.context.view_layer.update()
+    # self-check: Blender's camera must be the one the ground truth describes
+    K_bl = cv.camera_intrinsics(data.lens, data.sensor_width, data.sensor_height, data.sensor_fit,
+                                spec.camera.width, spec.camera.height, data.shift_x, data.shift_y)
+    R_bl, t_bl = cv.camera_extrinsics(np.array(cam.matrix_world))
+    K = spec.camera.K()
+    if not (np.allclose(K_bl, K, atol=1e-6) and np.allclose(R_bl, R_CAM, atol=1e-6)
+            and np.allclose(t_bl, T_CAM, atol=1e-6)):
+        raise RuntimeError(f"camera self-check failed: K {K_bl} vs {K}, R {R_bl}, t {t_bl}")
+    return cam, K
+
+
+def setup_world(scene, spec: SceneSpec, markers: bool):
+    import bpy
+
+    world = bpy.data.worlds.new("world")
+    if world.node_tree is None:  # 5.0 worlds come with nodes; use_nodes is deprecated
+        world.use_nodes = True
+    bg = world.node_tree.nodes.get("Background") or world.node_tree.nodes.new("ShaderNodeBackground")
+    color = (0.0, 0.0, 0.0) if markers else spec.world.color
+    bg.inputs["Color"].default_value = (*color, 1.0)
+    bg.inputs["Strength"].default_value = 0.0 if markers else spec.world.strength
+    scene.world = world
+
+
+def setup_lights(scene, spec: SceneSpec) -> list[dict]:
+    import bpy
+    from mathutils import Matrix
+
+    target = cv.camera_to_world_m(np.array([[0.0, 0.0, spec.camera.distance_mm]]), R_CAM, T_CAM)[0]
+    jitter = spec.light_jitter()
+    used = []
+    for i, (ls, jit) in enumerate(zip(spec.lights, jitter)):
+        kind = {"point": "POINT", "area": "AREA", "sun": "SUN"}[ls.type]
+        data = bpy.data.lights.new(f"light_{i}", kind)
+        data.color = ls.color
+        power = ls.power_w * jit["power_scale"]
+        data.energy = power
+        if kind == "AREA":
+            data.shape = "SQUARE"
+            data.size = ls.size_mm * cv.M_PER_MM
+        elif kind == "POINT":
+            data.shadow_soft_size = ls.size_mm * cv.M_PER_MM
+        pos_cam = np.asarray(ls.position_mm) + np.asarray(jit["offset_mm"])
+        pos = cv.camera_to_world_m(pos_cam[None], R_CAM, T_CAM)[0]
+        ob = bpy.data.objects.new(f"light_{i}", data)
+        M = np.eye(4)
+        M[:3, :3] = cv.look_at_rotation(pos, target)
+        M[:3, 3] = pos
+        ob.matrix_world = Matrix(M.tolist())
+        scene.collection.objects.link(ob)
+        used.append({"type": ls.type, "position_mm": pos_cam.tolist(), "power": power})
+    return used
+
+
+def _emission_material(name: str, color, strength: float):
+    import bpy
+
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    nodes = mat.node_tree.nodes
+    nodes.clear()
+    em = nodes.new("ShaderNodeEmission")
+    em.inputs["Color"].default_value = (*color, 1.0)
+    em.inputs["Strength"].default_value = strength
+    out = nodes.new("ShaderNodeOutputMaterial")
+    mat.node_tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    mat.cycles.emission_sampling = "NONE"  # markers are seen, not used as lights: no light tree
+    return mat
+
+
+def _primitive(name: str, shape: str, size_m, segments=(32, 16)):
+    import bmesh
+    import bpy
+
+    bm = bmesh.new()
+    if shape == "box":
+        bmesh.ops.create_cube(bm, size=1.0)
+    else:
+        bmesh.ops.create_uvsphere(bm, u_segments=segments[0], v_segments=segments[1], radius=0.5)
+    bmesh.ops.scale(bm, vec=tuple(size_m), verts=bm.verts)
+    me = bpy.data.meshes.new(name)
+    bm.to_mesh(me)
+    bm.free()
+    for p in me.polygons:
+        p.use_smooth = shape != "box"
+    return bpy.data.objects.new(name, me)
+
+
+def setup_occluder(scene, spec: SceneSpec):
+    import bpy
+
+    if spec.occluder is None:
+        return None
+    oc = spec.occluder
+    # size_mm is given in camera axes (x right, y down, z depth) -> world X, Z, Y
+    size_world = np.abs(R_CAM.T @ np.asarray(oc.size_mm)) * cv.M_PER_MM
+    ob = _primitive("occluder", oc.shape, size_world)
+    mat = bpy.data.materials.new("occluder")
+    mat.use_nodes = True
+    mat.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*oc.color, 1.0)
+    ob.data.materials.append(mat)
+    scene.collection.objects.link(ob)
+    return ob
+
+
+def setup_markers(scene, radius_mm: float):
+    mat = _emission_material("marker", (1.0, 1.0, 1.0), 1.0)
+    markers = []
+    for k in range(N_LANDMARKS):
+        ob = _primitive(f"marker_{k:02d}", "ellipsoid", [2 * radius_mm * cv.M_PER_MM] * 3, (16, 8))
+        ob.data.materials.append(mat)
+        scene.collection.objects.link(ob)
+        markers.append(ob)
+    return markers
+
+
+# --------------------------------------------------------------------------- per frame
+
+
+def visibility(scene, depsgraph, X_world_m: np.ndarray, cam_pos_m: np.ndarray,
+               skip: set[str]) -> np.ndarray:
+    """(n,) bool: nothing (face, occluder) lies between the camera and each point."""
+    from mathutils import Vector
+
+    origin0 = Vector(cam_pos_m.tolist())
+    vis = np.ones(len(X_world_m), bool)
+    for k, X in enumerate(X_world_m):
+        d = X - cam_pos_m
+        dist = float(np.linalg.norm(d))
+        direction = Vector((d / dist).tolist())
+        remaining = dist - VISIBILITY_EPS_MM * cv.M_PER_MM
+        origin = origin0
+        while remaining > 0:
+            hit, loc, _n, _i, ob, _m = scene.ray_cast(depsgraph, origin, direction, distance=remaining)
+            if not hit:
+                break
+            if ob is not None and ob.name in skip:  # test markers are not occluders
+                step = (loc - origin).length + 1e-5
+                origin = origin + direction * step
+                remaining -= step
+                continue
+            vis[k] = False
+            break
+    return vis
+
+
+def _skin_world_landmarks_m(rig, depsgraph) -> np.ndarray:
+    """Landmarks straight from the evaluated skin mesh and its matrix_world (self-check)."""
+    ob = rig.skin.evaluated_get(depsgraph)
+    me = ob.to_mesh()
+    try:
+        buf = np.empty(len(me.vertices) * 3)
+        me.vertices.foreach_get("co", buf)
+    finally:
+        ob.to_mesh_clear()
+    co = buf.reshape(-1, 3)[np.asarray(rig.landmark_vertex_indices)]
+    M = np.array(ob.matrix_world)
+    return co @ M[:3, :3].T + M[:3, 3]
+
+
+# --------------------------------------------------------------------------- main job
+
+
+def run_job(args) -> None:
+    t_start = time.perf_counter()
+    import bpy
+    from mathutils import Matrix
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = load_spec(args.spec).with_quality(args.quality)
+    n_frames = spec.frames if args.max_frames is None else min(spec.frames, args.max_frames)
+    render = not args.gt_only
+    scene = setup_scene(spec, spec.quality, args.markers)
+    rig = build_face_rig(spec)
+    if rig.root.parent is not None:
+        raise RuntimeError("face root has a parent: its matrix_world cannot be set directly")
+    cam, K = setup_camera(scene, spec)
+    setup_world(scene, spec, args.markers)
+    lights = [] if args.markers else setup_lights(scene, spec)
+    occluder = setup_occluder(scene, spec)
+    markers = setup_markers(scene, args.marker_radius_mm) if args.markers else []
+    marker_names = {m.name for m in markers}
+    if args.markers:  # only the markers render: face and occluder hidden (they still occlude rays)
+        for ob in list(rig.objects) + ([occluder] if occluder is not None else []):
+            ob.hide_render = True
+    cam_pos = np.array(cam.matrix_world.translation)
+    t_setup = time.perf_counter() - t_start
+
+    R_all, t_all, eul_all = spec.head_pose()
+    act_all = spec.activations()
+    occ_all = spec.occluder_positions_mm()
+    zero = dict.fromkeys(EXPRESSIONS, 0.0)
+
+    # neutral shape: frontal pose, zero activations
+    rig.set_activations(zero)
+    rig.root.matrix_world = Matrix(cv.root_matrix_world(R_all[0], t_all[0], R_CAM, T_CAM).tolist())
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    neutral = np.asarray(rig.landmarks_head_mm(depsgraph), dtype=float)
+
+    frames_dir = out / "frames"
+    if render:
+        frames_dir.mkdir(exist_ok=True)
+    L2, L3c, L3h, VIS = [], [], [], []
+    t_gt = t_render = 0.0
+    self_check_mm = 0.0
+    for f in range(n_frames):
+        t0 = time.perf_counter()
+        R, t = R_all[f], t_all[f]
+        rig.root.matrix_world = Matrix(cv.root_matrix_world(R, t, R_CAM, T_CAM).tolist())
+        rig.set_activations({e: float(act_all[f, k]) for k, e in enumerate(EXPRESSIONS)})
+        if occluder is not None:
+            occluder.location = cv.camera_to_world_m(occ_all[f][None], R_CAM, T_CAM)[0].tolist()
+        scene.frame_current = f
+        depsgraph = bpy.context.evaluated_depsgraph_get()  # evaluates drivers / shape keys
+        X_head = np.asarray(rig.landmarks_head_mm(depsgraph), dtype=float)
+        X_cam = X_head @ R.T + t
+        X_world = cv.camera_to_world_m(X_cam, R_CAM, T_CAM)
+        if f == 0 or f == n_frames - 1:  # the rig must agree with the pose we wrote
+            direct = _skin_world_landmarks_m(rig, depsgraph)
+            self_check_mm = max(self_check_mm, float(np.abs(direct - X_world).max() / cv.M_PER_MM))
+            if self_check_mm > 0.05:
+                raise RuntimeError(f"frame {f}: landmarks_head_mm() disagrees with the evaluated skin "
+                                   f"by {self_check_mm:.3f} mm (root transform not the head frame?)")
+        if markers:
+            for m, p in zip(markers, X_world):
+                m.location = p.tolist()
+            depsgraph = bpy.context.evaluated_depsgraph_get()
+        vis = visibility(scene, depsgraph, X_world, cam_pos, marker_names)
+        L2.append(project(X_cam, K))
+        L3c.append(X_cam)
+        L3h.append(X_head)
+        VIS.append(vis)
+        t1 = time.perf_counter()
+        t_gt += t1 - t0
+        if render:
+            scene.render.filepath = str(frames_dir / f"{f:05d}.png")
+            bpy.ops.render.render(write_still=True)
+            t_render += time.perf_counter() - t1
+        emit("progress", f + 1, n_frames)
+
+    verts, faces = rig.neutral_mesh_head_mm()
+    lm_idx = [int(i) for i in np.asarray(rig.landmark_vertex_indices)]
+    gt = GroundTruth(
+        image_size=(spec.camera.width, spec.camera.height),
+        fps=spec.fps,
+        camera=Camera(K=K, R=R_CAM, t=T_CAM),
+        landmark_names=list(LANDMARK_NAMES),
+        ibug68=list(IBUG68_INDICES),
+        expressions=list(EXPRESSIONS),
+        neutral_shape=neutral,
+        frame_index=np.arange(n_frames),
+        landmarks_2d=np.stack(L2),
+        landmarks_3d_camera=np.stack(L3c),
+        landmarks_3d_head=np.stack(L3h),
+        visible=np.stack(VIS),
+        head_R=R_all[:n_frames],
+        head_t=t_all[:n_frames],
+        euler_deg=eul_all[:n_frames],
+        activations=act_all[:n_frames],
+        extra={
+            "world_frame": "Blender world in mm: X right, Y forward (depth), Z up; "
+                           "camera at the origin looking along +Y",
+            "face_landmark_vertices": lm_idx,
+            "scene": {"name": spec.name, "seed": spec.seed, "markers": bool(args.markers)},
+        },
+    )
+    save_groundtruth(out / "groundtruth.json", gt)
+    write_face_ply(out / "face.ply", np.asarray(verts, float), np.asarray(faces), lm_idx)
+
+    t_video = 0.0
+    from facemanifold.viz.contact_sheet import pick_frames, write_contact_sheet
+
+    picks = pick_frames(n_frames)
+    if render:
+        t0 = time.perf_counter()
+        from facemanifold.io.video import write_video
+
+        pngs = [frames_dir / f"{f:05d}.png" for f in range(n_frames)]
+        write_video(out / "video.mp4", pngs, spec.fps)
+        t_video = time.perf_counter() - t0
+        import cv2
+
+        images = [cv2.imread(str(pngs[f])) for f in picks]
+    else:  # ground truth only: landmarks on a black frame
+        images = [np.zeros((spec.camera.height, spec.camera.width, 3), np.uint8) for _ in picks]
+    write_contact_sheet(out / "contact_sheet.png", images, [gt.landmarks_2d[f] for f in picks],
+                        [gt.visible[f] for f in picks], [f"frame {f}" for f in picks])
+    if render and not args.frames_png:
+        shutil.rmtree(frames_dir)
+
+    write_json(out / "render.json", {
+        "spec": spec_summary(spec),
+        "quality": spec.quality,
+        "seed": spec.seed,
+        "frames": n_frames,
+        "gt_only": bool(args.gt_only),
+        "markers": bool(args.markers),
+        "samples": int(scene.cycles.samples),
+        "lights": lights,
+        "bpy_version": bpy.app.version_string,
+        "timings_s": {
+            "setup": t_setup,
+            "ground_truth_total": t_gt,
+            "ground_truth_per_frame": t_gt / n_frames,
+            "render_total": t_render,
+            "render_per_frame": t_render / n_frames if render else None,
+            "video_encode": t_video,
+            "total": time.perf_counter() - t_start,
+        },
+        "self_check_max_mm": self_check_mm,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    })
+
+
+def write_face_ply(path: Path, verts_mm: np.ndarray, faces: np.ndarray, landmark_idx: list[int]) -> None:
+    """Neutral mesh in head coordinates (mm); per-vertex ``landmark`` = position in the 42 or -1,
+    and a header comment listing the 42 vertex indices in landmark order."""
+    import trimesh
+
+    from facemanifold.io.atomic import write_bytes
+
+    mesh = trimesh.Trimesh(verts_mm, faces, process=False)
+    lab = np.full(len(verts_mm), -1, np.int32)
+    lab[np.asarray(landmark_idx)] = np.arange(len(landmark_idx), dtype=np.int32)
+    mesh.vertex_attributes["landmark"] = lab
+    data = mesh.export(file_type="ply")
+    comment = ("comment facemanifold head frame mm; landmark_vertex_indices "
+               + " ".join(str(i) for i in landmark_idx) + "\n").encode("ascii")
+    head, sep, rest = data.partition(b"\nelement vertex")
+    write_bytes(path, head + b"\n" + comment.rstrip(b"\n") + sep + rest)
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m scenes.blender.render_job", description=__doc__.splitlines()[0])
+    p.add_argument("--spec", required=True, type=Path)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--quality", choices=tuple(QUALITY), default=None)
+    p.add_argument("--gt-only", action="store_true")
+    p.add_argument("--frames-png", action="store_true")
+    p.add_argument("--markers", action="store_true",
+                   help="test mode: render only small emissive spheres at the landmarks")
+    p.add_argument("--marker-radius-mm", type=float, default=1.0)
+    p.add_argument("--max-frames", type=int, default=None)
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if "--" in argv:  # Blender convention: our arguments come after "--"
+        argv = argv[argv.index("--") + 1:]
+    args = parse_args(argv)
+    try:
+        run_job(args)
+    except InputError as exc:
+        emit("error", "input", str(exc).replace("\n", " "))
+        return 2
+    except FaceManifoldError as exc:
+        emit("error", "input", str(exc).replace("\n", " "))
+        return 2
+    except Exception as exc:  # noqa: BLE001 - report anything else with its traceback
+        traceback.print_exc(file=sys.stdout)
+        emit("error", "internal", f"{type(exc).__name__}: {exc}".replace("\n", " "))
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.stdout.reconfigure(line_buffering=True)
+    sys.exit(main())
