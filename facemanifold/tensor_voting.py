@@ -1,0 +1,609 @@
+"""N-D Tensor Voting: local dimension, tangent and normal spaces of sampled manifolds.
+
+The inference engine of paper section 3 (Liao & Medioni, CVPR 2008), following the
+N-D formulation of Mordohai & Medioni (JMLR 2010). Samples are encoded as ball
+tensors, a *ball pass* gives every sample a tensor, eq. 3 splits it into components
+(normal spaces of growing dimension weighted by eigen-gaps), and an *oriented pass*
+lets every sample vote with those components. Points that are not samples receive
+the oriented votes with a zero tensor (``TensorVoting.query``), which is what the
+manifold traversal of Algorithms 1 and 2 calls at every step.
+
+Conventions
+-----------
+Tensors are ``D x D`` (``D`` the ambient dimension), eigenvalues sorted
+``lambda_1 >= ... >= lambda_D``, ``lambda_{D+1} := 0``. A structure of intrinsic
+(tangent) dimension ``d`` has normal dimension ``D - d`` and eigen-gap
+``lambda_{D-d} - lambda_{D-d+1}`` (eq. 3). The estimated dimension is the ``d`` in
+``1 .. max_dim`` with the largest gap; the tangent basis is the eigenvectors of the
+``d`` smallest eigenvalues. Tangent signs are arbitrary (a tangent ``h`` and ``-h``
+are the same answer); callers that walk along a tangent align signs themselves.
+
+Votes
+-----
+For a voter at ``x`` and a receiver at ``y``: ``v = y - x``, ``l = |v|``.
+
+* Ball pass (unoriented voters): ``B(v) = exp(-l^2/sigma^2) (I - v v^T / l^2)``, so
+  the ball-pass tensor is ``W I - sum_j w_j vhat_j vhat_j^T``, ``W = sum_j w_j``
+  (self votes and coincident points are left out: they carry no orientation).
+* Oriented pass: a voter's tensor is decomposed by eq. 3 into components
+  ``g_t P_t``, ``P_t = I - H_t H_t^T`` the projector on the normal space of a
+  ``t``-dimensional tangent space ``H_t`` (its ``t`` smallest eigenvectors),
+  ``g_0 = lambda_D`` (the ball component) and ``g_t = lambda_{D-t} - lambda_{D-t+1}``.
+  A voter casts its components ``t = 0 .. d_voter`` (its own ball-pass dimension
+  estimate); the omitted higher-dimensional components, whose weights sum to
+  ``lambda_1 - lambda_{D - d_voter}``, are by that estimate the less salient ones, and
+  casting them would multiply the rank of every vote. Component ``t`` votes with
+  ``v_n = P_t v``, ``sin(theta) = |v_n| / l``:
+
+  - ``v_n = 0`` (receiver in the voter's tangent space): ``exp(-l^2/sigma^2) P_t``;
+  - otherwise ``exp(-l^2/sigma^2) (P_t - nhat nhat^T) + DF c c^T`` with
+    ``nhat = v_n/|v_n|``, ``that = (v - v_n)/|v - v_n|`` and the normal of the
+    osculating circle ``c = cos(2 theta) nhat - sin(2 theta) that``.
+
+* Decay. Flat part: ``exp(-l^2/sigma^2)`` (the ball decay, so the vote is continuous
+  at ``theta = 0``). Curved part: ``DF = exp(-(s^2 + c kappa^2)/sigma^2)`` with arc
+  length ``s = l theta / sin(theta)``, curvature ``kappa = 2 sin(theta)/l`` and
+  ``c = curvature_penalty * sigma^4`` (which makes the decay scale-free:
+  ``DF = exp(-s^2/sigma^2 - curvature_penalty (sigma kappa)^2)``); ``DF = 0`` for
+  ``theta > 45`` degrees.
+* Voter strength. Ball-pass tensors are divided by the median over samples of their
+  largest eigenvalue, so a typical sample votes with unit strength and isolated
+  samples (few, distant neighbours) vote weakly. Saliencies are therefore in units of
+  "typical voters" and comparable between queries of one fitted model.
+
+Scale
+-----
+``sigma`` is the one free parameter. Default rule: the median over samples of the
+distance to the ``k``-th nearest other sample (``k = 8``). Voters are limited to the
+``max_voters`` nearest samples within ``radius * sigma`` (``radius = 3``: farther
+votes weigh less than ``exp(-9) ~ 1e-4``).
+
+Fast high-dimensional path
+--------------------------
+Every vote is ``scalar * I`` plus a low-rank term living in the span of the offset
+``v`` and the voter's tangent vectors, so the tensor accumulated at a receiver is
+``T = a I + U S U^T`` with ``U`` of ``r = m (d_voter + 1)`` columns for ``m`` voters.
+With the Gram matrix ``U^T U = L L^T`` (Cholesky), the nonzero eigenvalues of
+``U S U^T`` are those of the small ``r x r`` matrix ``L^T S L``; the remaining
+``D - r`` eigenvalues of ``T`` equal ``a``. When ``r >= D`` (low ambient dimension)
+the ``D x D`` tensor is formed and decomposed directly.
+
+References
+----------
+Liao, W.-K. and Medioni, G., "3D Face Tracking and Expression Inference from a 2D
+Sequence Using Manifold Learning", CVPR 2008, section 3 and eq. 3.
+Mordohai, P. and Medioni, G., "Dimensionality Estimation, Manifold Learning and
+Function Approximation using Tensor Voting", JMLR 11, 2010.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import lapack
+from scipy.spatial import cKDTree
+
+from facemanifold.errors import InputError, NotFittedError
+
+__all__ = ["TensorVoting", "TensorVotingQuery", "tensor_voting"]
+
+DEFAULT_SIGMA_NEIGHBOR = 16
+DEFAULT_MAX_DIM = 8
+_TANGENT_TOL = 1e-9  # |v_n| / l below this: the receiver lies in the voter's tangent space
+_GRAM_JITTER = 1e-11  # keeps the Cholesky of a rank-deficient Gram matrix defined
+_BALL_CHUNK = 256
+
+
+@dataclass(frozen=True)
+class TensorVotingQuery:
+    """Tensor Voting result at ``m`` receiver points.
+
+    Attributes
+    ----------
+    tangents : (m, D, d) float
+        Orthonormal tangent basis: eigenvectors of the ``d`` smallest eigenvalues,
+        column ``i`` for ``lambda_{D-i}``. ``d`` is the requested ``dim``, or the
+        largest estimated dimension when ``dim`` was None; columns beyond a point's
+        own ``dimensions[i]`` are the next-smallest eigenvectors. Signs arbitrary.
+    dimensions : (m,) int
+        Estimated intrinsic dimension (largest eigen-gap among ``1 .. max_dim``).
+    saliency : (m,) float
+        Unnormalised eigen-gap ``lambda_{D-d} - lambda_{D-d+1}`` for the reported
+        ``d`` (``dim`` when given, else ``dimensions``), eq. 3. It grows with the
+        number and alignment of the votes, drops off the manifold and is 0 where no
+        sample lies within ``radius * sigma``.
+    eigenvalues : (m, q) float
+        The ``q`` smallest eigenvalues, ascending: ``eigenvalues[:, i] = lambda_{D-i}``.
+    n_voters : (m,) int
+        Samples that voted (0: nothing in range; then ``tangents`` are those of the
+        nearest sample, ``saliency`` is 0, ``dimensions`` is that sample's).
+    """
+
+    tangents: np.ndarray
+    dimensions: np.ndarray
+    saliency: np.ndarray
+    eigenvalues: np.ndarray
+    n_voters: np.ndarray
+
+    def normal_bases(self) -> np.ndarray:
+        """Orthonormal normal bases, (m, D, D - d): the complement of ``tangents``."""
+        m, n_dim, d = self.tangents.shape
+        out = np.empty((m, n_dim, n_dim - d))
+        for i in range(m):
+            q, _ = np.linalg.qr(self.tangents[i], mode="complete")
+            out[i] = q[:, d:]
+        return out
+
+
+class TensorVoting:
+    """N-D Tensor Voting estimator (paper section 3).
+
+    Parameters
+    ----------
+    sigma : float or None
+        Scale of the votes. None: median distance to the ``k``-th nearest sample.
+    k : int
+        Neighbour rank used by the default ``sigma`` rule.
+    max_voters : int
+        Most samples voting at one receiver (the nearest ones).
+    radius : float
+        Voters lie within ``radius * sigma`` of the receiver.
+    max_dim : int or None
+        Largest intrinsic dimension considered; None: ``min(D - 1, 8)``.
+    curvature_penalty : float
+        Dimensionless curvature weight of the curved-vote decay (module docstring).
+
+    Attributes
+    ----------
+    X_ : (n, D) float
+        Training samples.
+    sigma_ : float
+        Scale used.
+    max_dim_ : int
+        Largest dimension considered.
+    dimensions_ : (n,) int
+        Intrinsic dimension per sample after the oriented pass.
+    saliency_ : (n,) float
+        Eigen-gap for ``dimensions_`` at each sample after the oriented pass.
+    eigenvalues_ : (n, max_dim + 1) float
+        Smallest eigenvalues after the oriented pass, ascending.
+    ball_dimensions_ : (n,) int
+        Dimension per sample after the ball pass (the voters' dimensions).
+    ball_eigenvalues_ : (n, max_dim + 1) float
+        Smallest ball-pass eigenvalues, ascending, divided by the voter scale.
+    n_voters_ : (n,) int
+        Voters at each sample in the oriented pass (the sample itself included).
+
+    Examples
+    --------
+    >>> tv = TensorVoting().fit(X)                  # doctest: +SKIP
+    >>> q = tv.query(x, dim=1)                      # doctest: +SKIP
+    >>> step = q.tangents[0] @ (q.tangents[0].T @ (target - x))  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        sigma: float | None = None,
+        *,
+        k: int = DEFAULT_SIGMA_NEIGHBOR,
+        max_voters: int = 32,
+        radius: float = 3.0,
+        max_dim: int | None = None,
+        curvature_penalty: float = 0.01,
+    ) -> None:
+        self.sigma = sigma
+        self.k = k
+        self.max_voters = max_voters
+        self.radius = radius
+        self.max_dim = max_dim
+        self.curvature_penalty = curvature_penalty
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, X: np.ndarray) -> TensorVoting:
+        """Ball pass, decomposition and oriented pass on the samples.
+
+        Parameters
+        ----------
+        X : (n, D) float
+            Samples, ``n >= 3``, ``D >= 2``, all finite.
+
+        Returns
+        -------
+        self
+        """
+        X = _as_points(X, "X")
+        n, n_dim = X.shape
+        if n < 3:
+            raise InputError(f"X needs at least 3 samples for Tensor Voting, got {n}")
+        if n_dim < 2:
+            raise InputError(f"X needs an ambient dimension D >= 2, got D = {n_dim}")
+        self._check_params(n_dim)
+        max_dim = min(n_dim - 1, DEFAULT_MAX_DIM) if self.max_dim is None else int(self.max_dim)
+
+        tree = cKDTree(X)
+        sigma = self._resolve_sigma(X, tree)
+        max_voters = min(int(self.max_voters), n)
+        dist, idx = tree.query(X, k=min(max_voters + 1, n), distance_upper_bound=self.radius * sigma)
+        dist = np.atleast_2d(dist)
+        idx = np.atleast_2d(idx)
+
+        self._ball_pass(X, dist, idx, sigma, max_dim)
+
+        self.X_ = X
+        self.sigma_ = float(sigma)
+        self.max_dim_ = max_dim
+        self._tree = tree
+        self._max_voters = max_voters
+        self._inv_sigma2 = 1.0 / sigma**2
+
+        # Oriented pass: every sample receives the votes of its max_voters nearest
+        # (itself included, a zero-distance vote equal to its own ball-pass tensor).
+        q = max_dim + 1
+        eigenvalues = np.empty((n, q))
+        tangents = np.empty((n, n_dim, max_dim))
+        n_voters = np.empty(n, dtype=int)
+        for i in range(n):
+            in_range = np.isfinite(dist[i, :max_voters])
+            vid = idx[i, :max_voters][in_range]
+            values, vectors = self._receive(X[i], vid, q, max_dim)
+            eigenvalues[i] = values
+            tangents[i] = vectors
+            n_voters[i] = vid.size
+        dims = _dimension_from_eigenvalues(eigenvalues)
+        self.eigenvalues_ = eigenvalues
+        self.n_voters_ = n_voters
+        self.dimensions_ = dims
+        self.saliency_ = _gap(eigenvalues, dims)
+        self._sample_tangents = tangents
+        return self
+
+    def tangents_at_samples(self, dim: int | None = None) -> np.ndarray:
+        """Tangent bases at the training samples from the oriented pass.
+
+        Parameters
+        ----------
+        dim : int or None
+            Tangent dimension; None: ``max(dimensions_)``.
+
+        Returns
+        -------
+        (n, D, d) float
+            Orthonormal columns (signs arbitrary); equal to ``query(X_, dim).tangents``.
+        """
+        self._check_fitted()
+        d = int(self.dimensions_.max()) if dim is None else self._check_dim(dim)
+        return self._sample_tangents[:, :, :d].copy()
+
+    # ---------------------------------------------------------------- query
+    def query(self, Y: np.ndarray, dim: int | None = None) -> TensorVotingQuery:
+        """Votes received at new points (zero-tensor receivers).
+
+        Parameters
+        ----------
+        Y : (m, D) or (D,) float
+            Receiver points; a single point is returned as ``m = 1``.
+        dim : int or None
+            Tangent dimension to report (``1 .. max_dim_``). None: estimate it per
+            point and return ``max(dimensions)`` tangent columns.
+
+        Returns
+        -------
+        TensorVotingQuery
+            ``saliency = lambda_{D-d} - lambda_{D-d+1}`` (unnormalised, eq. 3).
+        """
+        self._check_fitted()
+        Y = np.asarray(Y, dtype=float)
+        if Y.ndim == 1:
+            Y = Y[None, :]
+        if Y.ndim != 2 or Y.shape[1] != self.X_.shape[1]:
+            raise InputError(
+                f"Y must have shape (m, {self.X_.shape[1]}) or ({self.X_.shape[1]},), got {np.shape(Y)}"
+            )
+        if not np.isfinite(Y).all():
+            raise InputError("Y contains NaN or inf")
+        n_vec = self.max_dim_ if dim is None else self._check_dim(dim)
+        q = self.max_dim_ + 1 if dim is None else n_vec + 1
+        m = Y.shape[0]
+        eigenvalues = np.empty((m, q))
+        vectors = np.empty((m, self.X_.shape[1], n_vec))
+        n_voters = np.empty(m, dtype=int)
+        upper = self.radius * self.sigma_
+        k = self._max_voters
+        for i in range(m):
+            dist, idx = self._tree.query(Y[i], k=k, distance_upper_bound=upper)
+            if k == 1:
+                dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+            vid = idx[dist <= upper]
+            n_voters[i] = vid.size
+            if vid.size == 0:
+                nearest = self._tree.query(Y[i])[1]
+                eigenvalues[i] = 0.0
+                vectors[i] = self._sample_tangents[nearest, :, :n_vec]
+                continue
+            eigenvalues[i], vectors[i] = self._receive(Y[i], vid, q, n_vec)
+        if dim is None:
+            dims = _dimension_from_eigenvalues(eigenvalues)
+            for i in np.flatnonzero(n_voters == 0):
+                dims[i] = self.dimensions_[self._tree.query(Y[i])[1]]
+            vectors = vectors[:, :, : int(dims.max())]
+        else:
+            dims = np.full(m, n_vec, dtype=int)
+        saliency = _gap(eigenvalues, dims)
+        return TensorVotingQuery(
+            tangents=vectors,
+            dimensions=dims,
+            saliency=saliency,
+            eigenvalues=eigenvalues,
+            n_voters=n_voters,
+        )
+
+    # ------------------------------------------------------------- internals
+    def _check_params(self, n_dim: int) -> None:
+        if self.sigma is not None:
+            if not np.isfinite(self.sigma) or self.sigma <= 0:
+                raise InputError(f"sigma must be positive and finite, got {self.sigma!r}")
+        if int(self.k) < 1:
+            raise InputError(f"k must be >= 1, got {self.k!r}")
+        if int(self.max_voters) < 2:
+            raise InputError(f"max_voters must be >= 2, got {self.max_voters!r}")
+        if not np.isfinite(self.radius) or self.radius <= 0:
+            raise InputError(f"radius must be positive, got {self.radius!r}")
+        if self.max_dim is not None and not 1 <= int(self.max_dim) <= n_dim - 1:
+            raise InputError(f"max_dim must be in 1 .. D-1 = {n_dim - 1}, got {self.max_dim!r}")
+        if not np.isfinite(self.curvature_penalty) or self.curvature_penalty < 0:
+            raise InputError(f"curvature_penalty must be >= 0, got {self.curvature_penalty!r}")
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "X_"):
+            raise NotFittedError("this TensorVoting is not fitted yet: call fit(X) first")
+
+    def _check_dim(self, dim: int) -> int:
+        if isinstance(dim, bool) or not float(dim).is_integer() or not 1 <= dim <= self.max_dim_:
+            raise InputError(f"dim must be an integer in 1 .. max_dim_ = {self.max_dim_}, got {dim!r}")
+        return int(dim)
+
+    def _resolve_sigma(self, X: np.ndarray, tree: cKDTree) -> float:
+        if self.sigma is not None:
+            return float(self.sigma)
+        k = min(int(self.k), X.shape[0] - 1)
+        dist, _ = tree.query(X, k=k + 1)
+        sigma = float(np.median(dist[:, k]))
+        if sigma <= 0:
+            raise InputError(
+                f"default sigma is 0: over half the samples coincide with their {k}-th neighbour; "
+                "remove duplicates or pass sigma"
+            )
+        return sigma
+
+    def _ball_pass(self, X, dist, idx, sigma, max_dim) -> None:
+        """Ball-pass tensors ``W I - sum_j w_j vhat_j vhat_j^T`` and their eq. 3 components."""
+        n, n_dim = X.shape
+        n_cols = idx.shape[1]
+        mu = np.zeros((n, max_dim + 1))  # largest eigenvalues of sum_j w_j vhat_j vhat_j^T
+        top = np.zeros((n, n_dim, max_dim))
+        total = np.zeros(n)
+        mu_last = np.zeros(n)  # its D-th eigenvalue (0 unless the offsets span R^D)
+        for start in range(0, n, _BALL_CHUNK):
+            sl = slice(start, min(start + _BALL_CHUNK, n))
+            rows = np.arange(sl.start, sl.stop)
+            nbr = idx[sl]
+            valid = np.isfinite(dist[sl]) & (nbr != rows[:, None]) & (dist[sl] > 0)
+            safe = np.where(valid, nbr, 0)
+            offsets = X[safe] - X[sl, None, :]
+            length = np.where(valid, dist[sl], 1.0)
+            weight = np.where(valid, np.exp(-(length**2) / sigma**2), 0.0)
+            total[sl] = weight.sum(axis=1)
+            rows_b = offsets * (np.sqrt(weight) / length)[:, :, None]  # sqrt(w) vhat
+            if n_cols < n_dim:
+                gram = rows_b @ rows_b.transpose(0, 2, 1)
+                vals, vecs = np.linalg.eigh(gram)
+                vals = np.clip(vals[:, ::-1], 0.0, None)
+                vecs = vecs[:, :, ::-1]
+                keep = min(max_dim + 1, n_cols)
+                mu[sl, :keep] = vals[:, :keep]
+                kt = min(max_dim, n_cols)
+                scale = np.where(vals[:, :kt] > 0, 1.0 / np.sqrt(np.maximum(vals[:, :kt], 1e-300)), 0.0)
+                top[sl, :, :kt] = np.einsum("bmd,bmk->bdk", rows_b, vecs[:, :, :kt]) * scale[:, None, :]
+            else:
+                cov = rows_b.transpose(0, 2, 1) @ rows_b
+                vals, vecs = np.linalg.eigh(cov)
+                vals = np.clip(vals[:, ::-1], 0.0, None)
+                mu[sl] = vals[:, : max_dim + 1]
+                top[sl] = vecs[:, :, ::-1][:, :, :max_dim]
+                mu_last[sl] = vals[:, n_dim - 1]
+        lambda_1 = total - mu_last
+        scale = float(np.median(lambda_1))
+        if scale <= 0:
+            raise InputError(
+                f"sigma = {sigma:g} is too small: most samples have no neighbour within "
+                f"radius * sigma = {self.radius * sigma:g}"
+            )
+        # Smallest eigenvalues of the ball tensors, ascending: lambda_{D-i} = W - mu_{i+1}.
+        ball_eigenvalues = (total[:, None] - mu) / scale
+        ball_dims = _dimension_from_eigenvalues(ball_eigenvalues)
+        ball_dims[total == 0] = 1  # an isolated sample votes with nothing anyway
+        # Component weights g_0 = lambda_D, g_t = lambda_{D-t} - lambda_{D-t+1}, t <= d_voter.
+        weights = np.empty((n, max_dim + 1))
+        weights[:, 0] = ball_eigenvalues[:, 0]
+        weights[:, 1:] = np.diff(ball_eigenvalues, axis=1)
+        weights[np.arange(max_dim + 1)[None, :] > ball_dims[:, None]] = 0.0
+        self.ball_dimensions_ = ball_dims
+        self.ball_eigenvalues_ = ball_eigenvalues
+        self._ball_scale = scale
+        self._voter_weights = np.maximum(weights, 0.0)
+        self._voter_basis = top
+        self._voter_dims = ball_dims
+
+    def _receive(self, y, vid, q, n_vec):
+        """Accumulate the oriented votes of samples ``vid`` at ``y`` (a zero tensor).
+
+        Returns the ``q`` smallest eigenvalues (ascending) and the eigenvectors of
+        the ``n_vec`` smallest, (D, n_vec).
+        """
+        X = self.X_
+        n_dim = X.shape[1]
+        t_max = int(self._voter_dims[vid].max())
+        m = vid.size
+        width = t_max + 1
+        offsets = y - X[vid]  # (m, D)
+        l2 = np.einsum("md,md->m", offsets, offsets)
+        basis = self._voter_basis[vid, :, :t_max]  # (m, D, t_max)
+        g = self._voter_weights[vid, :width]  # (m, width)
+        proj = np.einsum("mdt,md->mt", basis, offsets)  # tangent coordinates of v
+        vt2 = np.zeros((m, width))
+        np.cumsum(proj * proj, axis=1, out=vt2[:, 1:])
+        vn2 = np.maximum(l2[:, None] - vt2, 0.0)
+        length = np.sqrt(l2)
+        safe_l2 = np.where(l2 > 0, l2, 1.0)
+        sin2 = vn2 / safe_l2[:, None]
+        oriented = sin2 > _TANGENT_TOL**2  # else: receiver in the voter's tangent space
+        w_flat = g * np.exp(-l2 * self._inv_sigma2)[:, None]
+        a = w_flat.sum()
+
+        # Coefficients in the per-voter basis [vhat, e_1 .. e_tmax].
+        sin_t = np.sqrt(np.minimum(sin2, 1.0))
+        theta = np.arcsin(sin_t)
+        vn = np.sqrt(vn2)
+        vt = np.sqrt(vt2)
+        lower = _lower_mask(width)  # [t, k]: coefficient k used by component t
+        strict = lower.copy()
+        strict[:, 0] = False
+        head = np.empty((m, width))
+        head[:, 0] = length
+        head[:, 1:] = -proj
+        inv_vn = np.where(oriented, 1.0 / np.where(vn > 0, vn, 1.0), 0.0)
+        nhat = head[:, None, :] * lower[None] * inv_vn[:, :, None]
+        tail = np.empty((m, width))
+        tail[:, 0] = 0.0
+        tail[:, 1:] = proj
+        curved = oriented & (theta <= np.pi / 4) & (vt > 0)
+        inv_vt = np.where(curved, 1.0 / np.where(vt > 0, vt, 1.0), 0.0)
+        that = tail[:, None, :] * strict[None] * inv_vt[:, :, None]
+        circle = np.cos(2 * theta)[:, :, None] * nhat - np.sin(2 * theta)[:, :, None] * that
+        safe_theta_l = np.where(curved, theta * length[:, None] / np.where(sin_t > 0, sin_t, 1.0), 0.0)
+        kappa_sigma2 = 4.0 * sin2 / safe_l2[:, None] * self.sigma_**2
+        w_curve = np.where(
+            curved,
+            g * np.exp(-(safe_theta_l**2) * self._inv_sigma2 - self.curvature_penalty * kappa_sigma2),
+            0.0,
+        )
+        # Tangent column k is removed by every component t >= k: reverse cumulative sum.
+        diag_coef = np.cumsum(w_flat[:, ::-1], axis=1)[:, ::-1]
+        diag_coef[:, 0] = 0.0
+        blocks = -np.einsum("mt,mti,mtj->mij", w_flat, nhat, nhat)
+        blocks += np.einsum("mt,mti,mtj->mij", w_curve, circle, circle)
+        blocks[:, np.arange(width), np.arange(width)] -= diag_coef
+
+        unit = offsets / np.where(length > 0, length, 1.0)[:, None]
+        cols = np.empty((m, width, n_dim))
+        cols[:, 0] = unit
+        cols[:, 1:] = basis.transpose(0, 2, 1)
+        r = m * width
+        U = cols.reshape(r, n_dim)  # rows are the columns of U
+        if r < n_dim:
+            result = self._low_rank_eigen(U, blocks, a, q, n_vec, n_dim)
+            if result is not None:
+                return result
+        return _dense_eigen(U, blocks, a, q, n_vec)
+
+    @staticmethod
+    def _low_rank_eigen(U, blocks, a, q, n_vec, n_dim):
+        r = U.shape[0]
+        m, width, _ = blocks.shape
+        gram = U @ U.T
+        gram[np.diag_indices(r)] += _GRAM_JITTER
+        chol, info = lapack.dpotrf(gram, lower=1, clean=1)
+        if info != 0:
+            return None
+        s_chol = np.matmul(blocks, chol.reshape(m, width, r)).reshape(r, r)
+        small = chol.T @ s_chol  # L^T S L, same nonzero eigenvalues as U S U^T
+        n_small = min(q, r)
+        mu, z, _, _, info = lapack.dsyevr(small, compute_v=1, range="I", il=1, iu=n_small)
+        if info != 0:
+            return None
+        mu = mu[:n_small]
+        # The D - r eigenvalues outside span(U) are exactly a (mu = 0 here); when one
+        # of them is among the n_vec smallest its eigenvector lies outside span(U).
+        if n_vec > n_small or mu[n_vec - 1] >= -1e-12 * max(abs(a), 1.0):
+            return None
+        values = np.sort(np.concatenate([mu, np.zeros(min(q, n_dim - r))]))[:q] + a
+        coef, info = lapack.dtrtrs(chol, z[:, :n_vec], lower=1, trans=1)
+        vectors = U.T @ coef
+        vectors /= np.linalg.norm(vectors, axis=0)
+        return values, vectors
+
+
+def _dense_eigen(U, blocks, a, q, n_vec):
+    """Eigen-decomposition of ``a I + U^T S U`` formed densely (``U`` holds rows)."""
+    m, width, _ = blocks.shape
+    n_dim = U.shape[1]
+    rows = U.reshape(m, width, n_dim)
+    tensor = np.einsum("mid,mij,mje->de", rows, blocks, rows)
+    tensor[np.diag_indices(n_dim)] += a
+    values, vectors = np.linalg.eigh(tensor)
+    if q > n_dim:
+        values = np.concatenate([values, np.full(q - n_dim, values[-1])])
+    return values[:q], vectors[:, :n_vec]
+
+
+@functools.lru_cache(maxsize=64)
+def _lower_mask(width: int) -> np.ndarray:
+    return np.tri(width, dtype=bool)
+
+
+def _dimension_from_eigenvalues(eigenvalues: np.ndarray) -> np.ndarray:
+    """Largest eigen-gap: ``eigenvalues[:, i] = lambda_{D-i}``; gap_t at index t - 1."""
+    gaps = np.diff(eigenvalues, axis=1)
+    return np.argmax(gaps, axis=1) + 1
+
+
+def _gap(eigenvalues: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    rows = np.arange(eigenvalues.shape[0])
+    return eigenvalues[rows, dims] - eigenvalues[rows, dims - 1]
+
+
+def _as_points(X, name: str) -> np.ndarray:
+    try:
+        X = np.asarray(X, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be a numeric (n, D) array: {exc}") from None
+    if X.ndim != 2:
+        raise InputError(f"{name} must have shape (n, D), got shape {X.shape}")
+    if not np.isfinite(X).all():
+        raise InputError(f"{name} contains NaN or inf")
+    return X
+
+
+def tensor_voting(
+    X: np.ndarray,
+    sigma: float | None = None,
+    *,
+    dim: int | None = None,
+    **params,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One-shot Tensor Voting on samples (functional twin of `TensorVoting`).
+
+    Parameters
+    ----------
+    X : (n, D) float
+        Samples.
+    sigma : float or None
+        Scale (default rule in the module docstring).
+    dim : int or None
+        Tangent dimension to return; None: ``max`` of the estimated dimensions.
+    **params
+        Other keyword parameters of `TensorVoting`.
+
+    Returns
+    -------
+    dimensions : (n,) int
+        Estimated intrinsic dimension per sample.
+    tangents : (n, D, d) float
+        Tangent bases at the samples (oriented pass).
+    saliency : (n,) float
+        Eigen-gap for the estimated dimension at each sample.
+    """
+    tv = TensorVoting(sigma, **params).fit(X)
+    return tv.dimensions_, tv.tangents_at_samples(dim), tv.saliency_

@@ -1,0 +1,299 @@
+"""Tensor Voting engine (paper section 3): oracles, planted manifolds, error cases."""
+
+from __future__ import annotations
+
+
+import numpy as np
+import pytest
+
+from facemanifold import InputError, NotFittedError, TensorVoting, TensorVotingQuery, tensor_voting
+
+
+
+# ----------------------------------------------------------------- helpers
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unsigned angle between row vectors (tangent signs are arbitrary)."""
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.abs((a * b).sum(-1)), 0.0, 1.0)))
+
+
+def roc_auc(positive: np.ndarray, negative: np.ndarray) -> float:
+    """P(score of a positive > score of a negative), ties count one half."""
+    diff = positive[:, None] - negative[None, :]
+    return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
+
+
+def random_rotation(rng, n_dim: int, k: int) -> np.ndarray:
+    """(n_dim, k) orthonormal columns."""
+    q, _ = np.linalg.qr(rng.normal(size=(n_dim, k)))
+    return q
+
+
+def curve_in_high_dim(rng, n: int, n_dim: int, noise: float):
+    """A smooth closed-form curve t -> sum_f sin/cos(f t) A_f in R^n_dim, with tangents."""
+    t = np.sort(rng.uniform(0.0, 1.0, n))
+    freqs = np.arange(1, 4) * np.pi
+    amp_sin = rng.normal(size=(3, n_dim)) / np.sqrt(n_dim)
+    amp_cos = rng.normal(size=(3, n_dim)) / np.sqrt(n_dim)
+    phase = t[:, None] * freqs[None, :]
+    points = np.sin(phase) @ amp_sin + np.cos(phase) @ amp_cos
+    tangents = (np.cos(phase) * freqs) @ amp_sin - (np.sin(phase) * freqs) @ amp_cos
+    return points + noise * rng.normal(size=points.shape), tangents
+
+
+def figure4_data(rng, n_curve: int = 300, n_outliers: int = 100, noise: float = 0.01):
+    """The paper's Figure 4 setting: noisy 2-D curve plus uniform outliers in [0, 1]^2."""
+    s = rng.uniform(0.0, 1.0, n_curve)
+    curve = np.stack([0.1 + 0.8 * s, 0.5 + 0.25 * np.sin(2 * np.pi * s)], axis=1)
+    tangent = np.stack([0.8 * np.ones_like(s), 0.5 * np.pi * np.cos(2 * np.pi * s)], axis=1)
+    inliers = curve + noise * rng.normal(size=curve.shape)
+    outliers = rng.uniform(0.0, 1.0, (n_outliers, 2))
+    return np.vstack([inliers, outliers]), tangent
+
+
+def oracle_oriented_tensor(tv: TensorVoting, y: np.ndarray, voters: np.ndarray) -> np.ndarray:
+    """Dense D x D accumulation of the oriented votes, written from the formulas."""
+    X, sigma, n_dim = tv.X_, tv.sigma_, tv.X_.shape[1]
+    tensor = np.zeros((n_dim, n_dim))
+    for j in voters:
+        v = y - X[j]
+        length = np.linalg.norm(v)
+        decay = np.exp(-(length**2) / sigma**2)
+        for t in range(tv._voter_dims[j] + 1):
+            g = tv._voter_weights[j, t]
+            basis = tv._voter_basis[j, :, :t]
+            proj = np.eye(n_dim) - basis @ basis.T
+            v_n = proj @ v
+            if length == 0 or np.linalg.norm(v_n) <= 1e-9 * length:
+                tensor += g * decay * proj
+                continue
+            nhat = v_n / np.linalg.norm(v_n)
+            tensor += g * decay * (proj - np.outer(nhat, nhat))
+            v_t = v - v_n
+            sin_theta = np.linalg.norm(v_n) / length
+            theta = np.arcsin(min(sin_theta, 1.0))
+            if t >= 1 and theta <= np.pi / 4 and np.linalg.norm(v_t) > 0:
+                that = v_t / np.linalg.norm(v_t)
+                circle = np.cos(2 * theta) * nhat - np.sin(2 * theta) * that
+                arc = length * theta / sin_theta
+                kappa = 2 * sin_theta / length
+                c = tv.curvature_penalty * sigma**4
+                df = np.exp(-(arc**2 + c * kappa**2) / sigma**2)
+                tensor += g * df * np.outer(circle, circle)
+    return tensor
+
+
+def assert_same_subspace(a: np.ndarray, b: np.ndarray, atol: float = 1e-6) -> None:
+    np.testing.assert_allclose(a @ a.T, b @ b.T, atol=atol)
+
+
+# ------------------------------------------------------------------ oracles
+@pytest.mark.parametrize(
+    ("n", "n_dim", "max_dim"),
+    [(30, 4, 3), (9, 15, 14)],  # offsets span R^D / offsets span fewer dims than D
+    ids=["full-rank", "low-rank"],
+)
+def test_ball_pass_equals_weighted_unit_offset_oracle(n, n_dim, max_dim):
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(n, n_dim))
+    tv = TensorVoting(sigma=1.5, max_voters=n, radius=1e6, max_dim=max_dim).fit(X)
+    lam = tv.ball_eigenvalues_ * tv._ball_scale  # ascending, lambda_D first
+    top = lam[:, -1]  # lambda_1: the eigenvalue of every direction not stored
+    for i in range(n):
+        others = np.delete(np.arange(n), i)
+        v = X[others] - X[i]
+        length = np.linalg.norm(v, axis=1)
+        w = np.exp(-(length**2) / tv.sigma_**2)
+        vhat = v / length[:, None]
+        expected = w.sum() * np.eye(n_dim) - (vhat * w[:, None]).T @ vhat
+        basis = tv._voter_basis[i]
+        rebuilt = top[i] * np.eye(n_dim) + (basis * (lam[i, :max_dim] - top[i])) @ basis.T
+        np.testing.assert_allclose(rebuilt, expected, atol=1e-10 * w.sum())
+        np.testing.assert_allclose(lam[i], np.linalg.eigvalsh(expected)[: max_dim + 1], atol=1e-10)
+
+
+@pytest.mark.parametrize(
+    ("n", "n_dim", "max_dim", "seed"),
+    [(5, 14, 2, 0), (6, 60, 5, 3), (12, 3, 2, 2)],
+    ids=["low-rank-1d-voters", "low-rank-mixed-voters", "dense-path"],
+)
+def test_fast_accumulation_matches_dense_oracle(n, n_dim, max_dim, seed):
+    rng = np.random.default_rng(seed)
+    if seed == 0:
+        X, _ = curve_in_high_dim(rng, n, n_dim, noise=0.02)
+    else:  # anisotropic cloud: voters of different ball-pass dimensions
+        X = rng.normal(size=(n, n_dim)) * np.r_[np.full(3, 3.0), np.full(n_dim - 3, 0.3)]
+    tv = TensorVoting(sigma=None, k=3, max_voters=n, radius=1e6, max_dim=max_dim).fit(X)
+    if seed == 3:
+        assert len(set(tv._voter_dims.tolist())) > 1, "want voters of several dimensions"
+    receivers = np.vstack([X[:2], X[:3].mean(axis=0), X[0] + 0.3 * rng.normal(size=n_dim)])
+    result = tv.query(receivers)
+    q = result.eigenvalues.shape[1]
+    assert q == max_dim + 1
+    for i, y in enumerate(receivers):
+        tensor = oracle_oriented_tensor(tv, y, np.arange(n))
+        values, vectors = np.linalg.eigh(tensor)
+        scale = max(abs(values).max(), 1.0)
+        np.testing.assert_allclose(result.eigenvalues[i], values[:q], atol=1e-8 * scale)
+        d = result.dimensions[i]
+        gaps = np.diff(values[: q + 1])
+        if gaps[d - 1] > 1e-6 * scale:  # subspace defined: its eigenvalue gap is not 0
+            assert_same_subspace(result.tangents[i, :, :d], vectors[:, :d], atol=1e-6)
+
+
+def test_query_at_samples_reproduces_oriented_pass():
+    rng = np.random.default_rng(3)
+    X, _ = curve_in_high_dim(rng, 80, 20, noise=0.01)
+    tv = TensorVoting().fit(X)
+    result = tv.query(X[:10], dim=1)
+    np.testing.assert_allclose(result.eigenvalues, tv.eigenvalues_[:10, :2], rtol=1e-9, atol=1e-12)
+    assert_same_subspace(result.tangents[3], tv.tangents_at_samples(1)[3])
+    assert np.array_equal(result.n_voters, tv.n_voters_[:10])
+
+
+# -------------------------------------------------------- planted manifolds
+def test_figure4_noisy_curve_with_outliers():
+    rng = np.random.default_rng(0)
+    X, true_tangent = figure4_data(rng)
+    n_in = true_tangent.shape[0]
+    tv = TensorVoting().fit(X)
+    error = angle_deg(tv.tangents_at_samples(1)[:n_in, :, 0], true_tangent)
+    assert np.median(error) <= 5.0, np.median(error)
+    saliency = tv.query(X, dim=1).saliency
+    assert roc_auc(saliency[:n_in], saliency[n_in:]) >= 0.95
+
+
+def test_curve_in_r126_dimension_tangent_and_off_manifold_saliency():
+    rng = np.random.default_rng(4)
+    X, true_tangent = curve_in_high_dim(rng, 400, 126, noise=0.002)
+    tv = TensorVoting().fit(X)
+    assert (tv.dimensions_ == 1).mean() >= 0.95, np.bincount(tv.dimensions_)
+    error = angle_deg(tv.tangents_at_samples(1)[:, :, 0], true_tangent)
+    assert np.median(error) <= 5.0, np.median(error)
+
+    on = X[50:350:10]
+    on_manifold = tv.query(on, dim=1).saliency
+    normals = rng.normal(size=on.shape)
+    normals -= (normals * true_tangent[50:350:10]).sum(1, keepdims=True) * true_tangent[
+        50:350:10
+    ] / (true_tangent[50:350:10] ** 2).sum(1, keepdims=True)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    off_manifold = tv.query(on + tv.sigma_ * normals, dim=1).saliency
+    assert (off_manifold < on_manifold).all()
+    far = tv.query(on + 2.0 * tv.sigma_ * normals, dim=1).saliency
+    assert (far < off_manifold).all()
+
+
+def sphere(rng, n, ambient, k=2):
+    """Unit k-sphere in R^(k+1), rotated into R^ambient."""
+    p = rng.normal(size=(n, k + 1))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    return p @ random_rotation(rng, ambient, k + 1).T
+
+
+def swiss_roll(rng, n, ambient):
+    t = 1.5 * np.pi * (1 + 2 * rng.uniform(size=n))
+    h = 10 * rng.uniform(size=n)
+    p = np.stack([t * np.cos(t), h, t * np.sin(t)], axis=1)
+    return p @ random_rotation(rng, ambient, 3).T
+
+
+def torus3(rng, n, ambient):
+    """A 3-D manifold: S^1 x S^1 x [0, 1] in R^5, rotated into R^ambient."""
+    a, b = rng.uniform(0, 2 * np.pi, (2, n))
+    h = rng.uniform(0, 1.5, n)
+    p = np.stack([np.cos(a), np.sin(a), np.cos(b), np.sin(b), h], axis=1)
+    return p @ random_rotation(rng, ambient, 5).T
+
+
+@pytest.mark.parametrize(
+    ("make", "n", "ambient", "dim"),
+    [(sphere, 600, 10, 2), (swiss_roll, 800, 50, 2), (torus3, 1200, 12, 3)],
+    ids=["sphere-R10", "swiss-roll-R50", "3d-R12"],
+)
+def test_dimension_of_planted_manifolds(make, n, ambient, dim):
+    X = make(np.random.default_rng(5), n, ambient)
+    tv = TensorVoting().fit(X)
+    share = (tv.dimensions_ == dim).mean()
+    assert share >= 0.9, (share, np.bincount(tv.dimensions_))
+
+
+# --------------------------------------------------------------- interface
+def test_query_shapes_and_dim_none():
+    rng = np.random.default_rng(6)
+    X, _ = curve_in_high_dim(rng, 60, 12, noise=0.005)
+    tv = TensorVoting(max_dim=3).fit(X)
+    single = tv.query(X[0], dim=2)
+    assert isinstance(single, TensorVotingQuery)
+    assert single.tangents.shape == (1, 12, 2) and single.saliency.shape == (1,)
+    tangent = single.tangents[0]
+    np.testing.assert_allclose(tangent.T @ tangent, np.eye(2), atol=1e-10)
+    normals = single.normal_bases()
+    assert normals.shape == (1, 12, 10)
+    np.testing.assert_allclose(normals[0].T @ tangent, 0.0, atol=1e-10)
+
+    many = tv.query(X[:7])
+    d = many.dimensions.max()
+    assert many.tangents.shape == (7, 12, d) and many.eigenvalues.shape == (7, 4)
+    np.testing.assert_allclose(
+        many.saliency,
+        many.eigenvalues[np.arange(7), many.dimensions]
+        - many.eigenvalues[np.arange(7), many.dimensions - 1],
+    )
+    far = tv.query(X[0] + 1e3)
+    assert far.n_voters[0] == 0 and far.saliency[0] == 0.0
+
+
+def test_functional_twin_and_attributes():
+    rng = np.random.default_rng(7)
+    X, _ = curve_in_high_dim(rng, 50, 8, noise=0.005)
+    dims, tangents, saliency = tensor_voting(X, sigma=0.5, dim=1)
+    tv = TensorVoting(0.5).fit(X)
+    assert tv.sigma_ == 0.5 and tv.X_.shape == (50, 8)
+    np.testing.assert_array_equal(dims, tv.dimensions_)
+    np.testing.assert_allclose(saliency, tv.saliency_)
+    assert tangents.shape == (50, 8, 1)
+    assert TensorVoting(k=4).__dict__ == {
+        "sigma": None,
+        "k": 4,
+        "max_voters": 32,
+        "radius": 3.0,
+        "max_dim": None,
+        "curvature_penalty": 0.01,
+    }
+
+
+@pytest.mark.parametrize(
+    ("X", "params", "match"),
+    [
+        (np.full((5, 3), np.nan), {}, "NaN or inf"),
+        (np.array([[0.0, np.inf], [1, 2], [3, 4]]), {}, "NaN or inf"),
+        (np.zeros(5), {}, r"shape \(n, D\)"),
+        (np.zeros((2, 3)), {}, "at least 3 samples"),
+        (np.arange(6.0).reshape(6, 1), {}, "D >= 2"),
+        (np.random.default_rng(0).normal(size=(10, 3)), {"sigma": 0.0}, "sigma must be positive"),
+        (np.random.default_rng(0).normal(size=(10, 3)), {"sigma": -1.0}, "sigma must be positive"),
+        (np.random.default_rng(0).normal(size=(10, 3)), {"max_dim": 3}, "max_dim"),
+        (np.zeros((10, 3)), {}, "default sigma is 0"),
+        (np.random.default_rng(0).normal(size=(10, 3)), {"sigma": 1e-9}, "too small"),
+    ],
+)
+def test_bad_fit_input_raises(X, params, match):
+    with pytest.raises(InputError, match=match):
+        TensorVoting(**params).fit(X)
+
+
+def test_bad_query_input_raises():
+    with pytest.raises(NotFittedError, match="not fitted"):
+        TensorVoting().query(np.zeros(3))
+    with pytest.raises(NotFittedError):
+        TensorVoting().tangents_at_samples()
+    tv = TensorVoting(max_dim=2).fit(np.random.default_rng(0).normal(size=(20, 4)))
+    with pytest.raises(InputError, match=r"shape \(m, 4\)"):
+        tv.query(np.zeros(3))
+    with pytest.raises(InputError, match="NaN"):
+        tv.query(np.array([0.0, np.nan, 0.0, 0.0]))
+    for dim in (0, 3, 1.5):
+        with pytest.raises(InputError, match="dim must be an integer in 1 .. max_dim_ = 2"):
+            tv.query(np.zeros(4), dim=dim)
