@@ -1,0 +1,340 @@
+"""``facemanifold render``: ground truth checked against geometry and against rendered pixels.
+
+Blender tests (``@pytest.mark.blender``) each start a child process (~3 s each);
+the whole file stays well under 90 s. The pure tests at the end need no Blender.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import textwrap
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from facemanifold.errors import FileFormatError, InputError
+from facemanifold.geometry import euler_to_rotation
+from facemanifold.io.groundtruth import load_groundtruth
+from facemanifold.io.video import read_video, write_video
+from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES, N_LANDMARKS
+from facemanifold.render import RenderError, render_scene
+from facemanifold.scenespec import load_spec
+from scenes.blender import conventions as cv
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICK = ROOT / "scenes" / "quick.toml"
+L = N_LANDMARKS
+
+
+@pytest.fixture(scope="module")
+def blender_home(tmp_path_factory):
+    home = tmp_path_factory.mktemp("blender_home")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("XDG_CACHE_HOME", str(home / "cache"))
+        mp.setenv("BLENDER_USER_RESOURCES", str(home / "user"))
+        yield home
+
+
+@pytest.fixture(scope="module")
+def quick(blender_home, tmp_path_factory):
+    out = tmp_path_factory.mktemp("quick") / "out"
+    res = render_scene(QUICK, out, progress=False)
+    return out, res
+
+
+def _spec(tmp_path: Path, name: str, text: str) -> Path:
+    p = tmp_path / f"{name}.toml"
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+# --------------------------------------------------------------------------- Blender
+
+
+@pytest.mark.blender
+def test_quick_render_writes_consistent_groundtruth(quick):
+    out, res = quick
+    spec = load_spec(QUICK)
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["contact_sheet.png", "face.ply", "groundtruth.json", "render.json", "video.mp4"])
+    gt = load_groundtruth(out)
+    F = spec.frames
+    assert gt.n_frames == F and gt.image_size == (320, 240) and gt.fps == spec.fps
+    assert gt.landmark_names == list(LANDMARK_NAMES) and gt.expressions == list(EXPRESSIONS)
+    assert gt.landmarks_2d.shape == (F, L, 2) and gt.landmarks_3d_head.shape == (F, L, 3)
+    assert gt.visible.shape == (F, L) and gt.visible.dtype == bool
+    # head pose and activations are the spec's, exactly
+    R, t, eul = spec.head_pose()
+    np.testing.assert_allclose(gt.head_R, R, atol=1e-6)
+    np.testing.assert_allclose(gt.head_t, t, atol=1e-6)
+    np.testing.assert_allclose(gt.euler_deg, eul, atol=1e-6)
+    np.testing.assert_allclose(gt.activations, spec.activations(), atol=1e-6)
+    # camera-frame landmarks = head pose applied to head-frame landmarks (exact up to the
+    # file's 6-decimal rounding of R, which contributes <= 3 * 5e-7 * |X| ~ 1e-4 mm)
+    Xc = np.einsum("fij,flj->fli", gt.head_R, gt.landmarks_3d_head) + gt.head_t[:, None]
+    np.testing.assert_allclose(gt.landmarks_3d_camera, Xc, atol=3e-4)
+    # pixels = K (R X + t) of the camera-frame landmarks, and the camera maps world to camera
+    uvw = gt.landmarks_3d_camera @ gt.camera.K.T
+    np.testing.assert_allclose(gt.landmarks_2d, uvw[..., :2] / uvw[..., 2:], atol=1e-5)
+    np.testing.assert_allclose(gt.camera.K, spec.camera.K(), atol=1e-6)
+    assert np.all((gt.landmarks_2d > 0) & (gt.landmarks_2d < [320, 240]))
+    # the expression moves the landmarks in the head frame, neutral frames do not
+    joy = gt.activation("joy")
+    assert joy[0] == 0 and joy[-1] == 1
+    np.testing.assert_allclose(gt.landmarks_3d_head[0], gt.neutral_shape, atol=1e-4)
+    assert np.abs(gt.landmarks_3d_head[-1] - gt.neutral_shape).max() > 0.5
+    assert gt.visible[0].sum() >= 38  # nearly frontal: (almost) everything visible
+    # face.ply: neutral mesh in head mm with the landmark vertices recorded
+    import trimesh
+
+    mesh = trimesh.load(out / "face.ply", process=False)
+    idx = np.asarray(gt.extra["face_landmark_vertices"])
+    assert idx.shape == (L,)
+    np.testing.assert_allclose(np.asarray(mesh.vertices)[idx], gt.neutral_shape, atol=0.05)
+    header = (out / "face.ply").read_bytes()[:4000].split(b"end_header")[0].decode("ascii")
+    assert "landmark_vertex_indices " + " ".join(map(str, idx)) in header
+    lab = np.asarray(mesh.metadata["_ply_raw"]["vertex"]["data"]["landmark"]).ravel()
+    assert np.array_equal(np.nonzero(lab >= 0)[0][np.argsort(lab[lab >= 0])], idx)
+    # video and render.json
+    frames, info = read_video(out / "video.mp4")
+    assert frames.shape == (F, 240, 320, 3) and info.n_frames == F
+    assert frames.mean() > 5  # not black
+    meta = json.loads((out / "render.json").read_text())
+    assert meta["quality"] == "preview" and meta["seed"] == spec.seed and meta["bpy_version"].startswith("5.0")
+    assert meta["timings_s"]["render_per_frame"] > 0 and meta["self_check_max_mm"] < 0.05
+    sheet = cv2.imread(str(out / "contact_sheet.png"))
+    assert sheet is not None and sheet.shape[1] >= 320
+
+
+@pytest.mark.blender
+def test_gt_only_is_identical_to_the_render_and_deterministic(quick, tmp_path):
+    out, _ = quick
+    render_scene(QUICK, tmp_path / "gt", gt_only=True, progress=False)
+    assert (tmp_path / "gt" / "groundtruth.json").read_bytes() == (out / "groundtruth.json").read_bytes()
+    assert not (tmp_path / "gt" / "video.mp4").exists()
+    assert not any(p.name.startswith(".render-") for p in (tmp_path / "gt").iterdir())
+
+
+@pytest.mark.blender
+def test_rendered_markers_land_on_groundtruth_pixels(blender_home, tmp_path):
+    """Emissive spheres at the landmarks (face hidden): centroids within 0.25 px of landmarks_2d."""
+    spec = _spec(tmp_path, "markers", """
+        frames = 2
+        [camera]
+        resolution = [320, 240]
+        focal_mm = 100.0
+        distance_mm = 650.0
+        [[pose]]
+        frame = 0
+        yaw = -15
+        pitch = 6
+        roll = 4
+        translation_mm = [5, -25, 0]
+        [[pose]]
+        frame = 1
+        yaw = 20
+        pitch = -5
+        roll = -7
+        translation_mm = [-5, -20, 20]
+        """)
+    out = tmp_path / "out"
+    render_scene(spec, out, markers=True, frames_png=True, progress=False)
+    gt = load_groundtruth(out)
+    checked = 0
+    for f in range(gt.n_frames):
+        img = cv2.imread(str(out / "frames" / f"{f:05d}.png"), cv2.IMREAD_GRAYSCALE).astype(float) / 255
+        n, lab = cv2.connectedComponents((img > 0.02).astype(np.uint8), connectivity=8)
+        cents = []
+        for k in range(1, n):
+            ys, xs = np.nonzero(lab == k)
+            w = img[ys, xs]
+            cents.append((np.sum(xs * w) / w.sum(), np.sum(ys * w) / w.sum()))
+        cents = np.array(cents)
+        P = gt.landmarks_2d[f]
+        D = np.linalg.norm(P[:, None] - P[None], axis=2)
+        np.fill_diagonal(D, np.inf)
+        isolated = D.min(axis=1) > 6.0  # markers ~3 px wide: blobs closer than this merge
+        assert isolated.sum() >= 25
+        err = np.linalg.norm(cents[None] - P[isolated][:, None], axis=2).min(axis=1)
+        assert err.max() < 0.25, f"frame {f}: marker centroid off by {err.max():.3f} px"
+        checked += isolated.sum()
+    assert checked >= 50
+
+
+@pytest.mark.blender
+def test_visibility_self_occlusion_and_occluder(blender_home, tmp_path):
+    spec = _spec(tmp_path, "vis", """
+        frames = 4
+        [camera]
+        resolution = [320, 240]
+        [[pose]]
+        frame = 0
+        [[pose]]
+        frame = 1
+        yaw = 70
+        [[pose]]
+        frame = 2
+        yaw = -70
+        [[pose]]
+        frame = 3
+        [occluder]
+        shape = "box"
+        size_mm = [200, 200, 20]
+        [[occluder.keys]]
+        frame = 2
+        position_mm = [-600, 0, 500]
+        [[occluder.keys]]
+        frame = 3
+        position_mm = [0, -20, 450]
+        """)
+    render_scene(spec, tmp_path / "out", gt_only=True, progress=False)
+    gt = load_groundtruth(tmp_path / "out")
+    r_out = LANDMARK_NAMES.index("eye_right_outer")
+    l_out = LANDMARK_NAMES.index("eye_left_outer")
+    assert gt.visible[0, r_out] and gt.visible[0, l_out]
+    assert gt.visible[0].sum() >= 38
+    # yaw +70 turns the face to the subject's left: the left eye's outer corner goes behind
+    assert not gt.visible[1, l_out] and gt.visible[1, r_out]
+    assert not gt.visible[2, r_out] and gt.visible[2, l_out]
+    assert not gt.visible[3].any()  # the box hides the whole face
+    assert gt.visible[1].sum() < 42 and gt.visible[2].sum() < 42
+
+
+def _write_imported_face(folder: Path, texture: str | None, garbage: bool = False) -> Path:
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    v = np.asarray(m.vertices) * [75, 100, 90] + [0, -20, -50]
+    front = np.nonzero(v[:, 2] > 20)[0]
+    idx = front[np.argsort(-v[front, 2])][:L]
+    trimesh.Trimesh(v, m.faces, process=False).export(folder / "face.ply")
+    if garbage:
+        (folder / "face.ply").write_bytes(b"this is not a mesh")
+    (folder / "lm.json").write_text(json.dumps({"vertex_indices": idx.tolist()}))
+    tex = f'texture = "{texture}"\n' if texture else ""
+    return _spec(folder, "imported",
+                 f'frames = 2\n[face]\nasset = "imported"\nmesh = "face.ply"\nlandmarks = "lm.json"\n{tex}'
+                 "[camera]\nresolution = [160, 120]\n[[pose]]\nframe = 1\nyaw = 10\n")
+
+
+@pytest.mark.blender
+def test_imported_face_ground_truth(blender_home, tmp_path):
+    spec = _write_imported_face(tmp_path, None)
+    render_scene(spec, tmp_path / "out", gt_only=True, progress=False)
+    gt = load_groundtruth(tmp_path / "out")
+    idx = json.loads((tmp_path / "lm.json").read_text())["vertex_indices"]
+    import trimesh
+
+    v = np.asarray(trimesh.load(tmp_path / "face.ply", process=False).vertices)
+    np.testing.assert_allclose(gt.landmarks_3d_head[1], v[idx], atol=1e-4)
+    np.testing.assert_allclose(gt.head_R[1], euler_to_rotation(10, 0, 0), atol=1e-6)
+
+
+@pytest.mark.blender
+def test_errors_are_clear_and_leave_no_partial_outputs(blender_home, tmp_path, monkeypatch):
+    # malformed spec: refused before Blender starts, nothing created
+    bad = _spec(tmp_path, "bad", "frames = 4\n[camera]\nfocal_mm = -1\n")
+    with pytest.raises(InputError, match="camera.focal_mm: must be > 0"):
+        render_scene(bad, tmp_path / "o1", progress=False)
+    assert not (tmp_path / "o1").exists()
+    # a missing texture for an imported face
+    spec = _write_imported_face(tmp_path, "skin.png")
+    with pytest.raises(InputError, match="face.texture: file not found"):
+        render_scene(spec, tmp_path / "o2", progress=False)
+    assert not (tmp_path / "o2").exists()
+    # an unreadable mesh: found by the child; the out folder keeps only what was there
+    (tmp_path / "o3").mkdir()
+    (tmp_path / "o3" / "keep.txt").write_text("mine")
+    spec = _write_imported_face(tmp_path, None, garbage=True)
+    with pytest.raises(InputError, match="face.mesh: cannot read"):
+        render_scene(spec, tmp_path / "o3", progress=False)
+    assert [p.name for p in (tmp_path / "o3").iterdir()] == ["keep.txt"]
+    # the child dies hard (as Blender does without EGL): RenderError naming the signal
+    (tmp_path / "crashing_face.py").write_text("import os\ndef build_face():\n    os.abort()\n")
+    monkeypatch.setenv("PYTHONPATH", f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    monkeypatch.setenv("FACEMANIFOLD_FACE_BUILDER", "crashing_face")
+    with pytest.raises(RenderError, match="SIGABRT"):
+        render_scene(QUICK, tmp_path / "o4", progress=False)
+    assert not (tmp_path / "o4").exists()
+
+
+# --------------------------------------------------------------------------- pure
+
+
+def test_camera_conversions_round_trip():
+    rng = np.random.default_rng(0)
+    from facemanifold.geometry import rodrigues
+
+    for _ in range(5):
+        R, t = rodrigues(rng.normal(size=3)), rng.normal(size=3) * 100
+        M = cv.camera_matrix_world(R, t)
+        R2, t2 = cv.camera_extrinsics(M)
+        np.testing.assert_allclose(R2, R, atol=1e-12)
+        np.testing.assert_allclose(t2, t, atol=1e-9)
+        X = rng.normal(size=(7, 3))
+        np.testing.assert_allclose(cv.world_m_to_camera(cv.camera_to_world_m(X, R, t), R, t), X, atol=1e-9)
+    # a Blender camera at the origin looking along +Y: OpenCV x = X, y = -Z, z = Y
+    M = np.eye(4)
+    M[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    R, t = cv.camera_extrinsics(M)
+    np.testing.assert_allclose(R @ [0.0, 1.0, 0.0], [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(R @ [0.0, 0.0, 1.0], [0, -1, 0], atol=1e-12)
+    K = cv.camera_intrinsics(50, 36, 24, "AUTO", 640, 480)
+    np.testing.assert_allclose(K, [[50 / 36 * 640, 0, 319.5], [0, 50 / 36 * 640, 239.5], [0, 0, 1]])
+
+
+def test_root_matrix_places_head_at_pose():
+    rng = np.random.default_rng(1)
+    R_cam = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    t_cam = np.zeros(3)
+    R_h, t_h = euler_to_rotation(20, -10, 5), np.array([10.0, -5, 640])
+    M = cv.root_matrix_world(R_h, t_h, R_cam, t_cam)
+    X_head = rng.normal(size=(6, 3)) * 50
+    local = cv.head_mm_to_root_local_m(X_head)
+    np.testing.assert_allclose(cv.root_local_m_to_head_mm(local), X_head, atol=1e-12)
+    world = local @ M[:3, :3].T + M[:3, 3]
+    np.testing.assert_allclose(cv.world_m_to_camera(world, R_cam, t_cam), X_head @ R_h.T + t_h, atol=1e-9)
+    assert np.isclose(np.linalg.det(M[:3, :3]), 1.0)
+
+
+def test_video_reader_errors_and_round_trip(tmp_path):
+    with pytest.raises(FileFormatError, match="not found"):
+        read_video(tmp_path / "none.mp4")
+    (tmp_path / "empty.mp4").write_bytes(b"")
+    with pytest.raises(FileFormatError, match="empty"):
+        read_video(tmp_path / "empty.mp4")
+    (tmp_path / "junk.mp4").write_bytes(os.urandom(2048))
+    with pytest.raises(FileFormatError, match="junk.mp4"):
+        read_video(tmp_path / "junk.mp4")
+    frames = [np.full((48, 64, 3), 20 * i, np.uint8) for i in range(6)]
+    assert write_video(tmp_path / "v.mp4", frames, fps=10) == 6
+    arr, info = read_video(tmp_path / "v.mp4")
+    assert arr.shape == (6, 48, 64, 3) and info.fps == pytest.approx(10)
+    assert np.abs(arr.mean(axis=(1, 2, 3)) - [20 * i for i in range(6)]).max() < 4
+    with pytest.raises(InputError, match="frame 1"):
+        write_video(tmp_path / "w.mp4", [frames[0], np.zeros((10, 10, 3), np.uint8)], fps=10)
+    assert not (tmp_path / "w.mp4").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.mp4", "junk.mp4", "v.mp4"]
+
+
+def test_contact_sheet_marks_visible_and_occluded(tmp_path):
+    from facemanifold.viz.contact_sheet import (
+        VISIBLE_BGR,
+        contact_sheet,
+        pick_frames,
+        write_contact_sheet,
+    )
+
+    img = np.zeros((120, 160, 3), np.uint8)
+    pts = np.array([[40.0, 60.0], [120.0, 60.0]])
+    sheet = contact_sheet([img, img], [pts, pts], [np.array([True, False])] * 2, columns=2, tile_width=160)
+    assert sheet.shape == (120, 320, 3)
+    assert tuple(sheet[60, 40]) == VISIBLE_BGR and sheet[60, 120, 2] > 200 and sheet[60, 120, 1] < 100
+    write_contact_sheet(tmp_path / "s.png", [img], [pts])
+    assert cv2.imread(str(tmp_path / "s.png")).shape == (240, 320, 3)
+    assert pick_frames(5) == [0, 1, 2, 3, 4] and pick_frames(100, 4) == [0, 33, 66, 99]
+    with pytest.raises(InputError):
+        contact_sheet([img], [])
