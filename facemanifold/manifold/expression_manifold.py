@@ -94,70 +94,99 @@ class Curve:
     H: np.ndarray
 
     def __post_init__(self) -> None:
+        self.L = np.asarray(self.L, dtype=float)
+        self.X = np.asarray(self.X, dtype=float)
+        self.H = np.asarray(self.H, dtype=float)
         if self.L.ndim == 1:
             self.L, self.X, self.H = self.L[None], self.X[None], self.H[None]
-        self.step = self.L[:, 1] - self.L[:, 0]  # (C,)
-        self.step = np.where(self.step > 0, self.step, 1.0)
+        C, K, D = self.X.shape
+        step = self.L[:, 1] - self.L[:, 0]
+        self.step = np.where(step > 0, step, 1.0)  # (C,)
+        self._Xf = self.X.reshape(C * K, D)
+        self._Mf = (self.H * self.step[:, None, None]).reshape(C * K, D)  # h * dX/dL
+        self._Hf = self.H.reshape(C * K, D)
+        self._base = np.arange(C) * K
+        self._sq = np.einsum("ckd,ckd->ck", self.X, self.X)
 
     @property
     def n_manifolds(self) -> int:
         return self.L.shape[0]
 
+    def _locate(self, L: np.ndarray):
+        K = self.L.shape[1]
+        u = np.clip((L - self.L[None, :, 0]) / self.step[None], 0.0, K - 1.0)
+        k = np.minimum(u.astype(int), K - 2)
+        return self._base[None] + k, (u - k)[..., None]
+
+    def _hermite(self, L: np.ndarray, order: int = 0):
+        """Position and (order >= 1) first and second derivatives in L, (m, C, D) each."""
+        idx, t = self._locate(L)
+        P0, P1 = self._Xf[idx], self._Xf[idx + 1]
+        M0, M1 = self._Mf[idx], self._Mf[idx + 1]
+        t2 = t * t
+        t3 = t2 * t
+        dP = P1 - P0
+        # h00 P0 + h10 M0 + h01 P1 + h11 M1 with h01 = 3t^2 - 2t^3 = 1 - h00
+        X = P0 + (3 * t2 - 2 * t3) * dP + (t3 - 2 * t2 + t) * M0 + (t3 - t2) * M1
+        if order == 0:
+            return X
+        h = self.step[None, :, None]
+        d1 = ((6 * t - 6 * t2) * dP + (3 * t2 - 4 * t + 1) * M0 + (3 * t2 - 2 * t) * M1) / h
+        d2 = ((6 - 12 * t) * dP + (6 * t - 4) * M0 + (6 * t - 2) * M1) / (h * h)
+        return X, d1, d2
+
     def evaluate(self, L: np.ndarray, *, derivative: bool = False):
         """f_TV(L) by cubic Hermite interpolation. ``L`` (m, C) -> X (m, C, D)
-        (and the unit tangent (m, C, D) with ``derivative``)."""
+        (and the voted unit tangent, interpolated, (m, C, D) with ``derivative``)."""
         L = np.asarray(L, dtype=float)
-        C, K = self.L.shape
-        u = (L - self.L[None, :, 0]) / self.step[None]
-        u = np.clip(u, 0.0, K - 1.0)
-        k = np.minimum(np.floor(u).astype(int), K - 2)
-        t = (u - k)[..., None]
-        c = np.broadcast_to(np.arange(C)[None], k.shape)
-        P0, P1 = self.X[c, k], self.X[c, k + 1]
-        M0, M1 = self.H[c, k], self.H[c, k + 1]
-        h = self.step[None, :, None]
-        t2, t3 = t * t, t * t * t
-        X = (2 * t3 - 3 * t2 + 1) * P0 + (t3 - 2 * t2 + t) * h * M0 + (-2 * t3 + 3 * t2) * P1 \
-            + (t3 - t2) * h * M1
+        X = self._hermite(L)
         if not derivative:
             return X
-        H = _unit((1 - t) * M0 + t * M1)  # the voted tangent, interpolated
-        return X, H
+        idx, t = self._locate(L)
+        return X, _unit((1 - t) * self._Hf[idx] + t * self._Hf[idx + 1])
 
-    def project(self, X: np.ndarray, *, alpha: float = 1.0, tol: float = 1e-6,
-                max_iter: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    def nearest_node(self, X: np.ndarray) -> np.ndarray:
+        """L of the table node nearest to each X (m, D) on each manifold, (m, C)."""
+        d2 = self._sq[None] - 2.0 * np.einsum("md,ckd->mck", X, self.X)
+        k0 = np.argmin(d2, axis=2)
+        return self.L[np.arange(self.L.shape[0])[None], k0]
+
+    def project(self, X: np.ndarray, *, tol: float = 1e-6, max_iter: int = 20
+                ) -> tuple[np.ndarray, np.ndarray]:
         """Algorithm 2 on the table for every (frame, manifold) pair at once.
 
-        ``X`` (m, D) -> (L (m, C), X_hat (m, C, D)). Started at the nearest node;
-        the step is halved where ``|X - X^k|`` would grow.
+        ``X`` (m, D) -> (L (m, C), X_hat (m, C, D)). Started at the nearest node.
+        The tangent step ``dL = f'(L)^T (X - f(L))`` (the ``H H^T (X - X^k)`` of
+        Algorithm 2 with X^k kept on the curve) is divided by the local curvature term
+        ``|f'|^2 - f''^T (X - f)`` when that is safely positive (a Newton step; a few
+        iterations instead of tens); a step that would increase ``|X - X^k|`` is halved.
+        Stops when every step is below ``tol`` times the node spacing.
         """
         X = np.asarray(X, dtype=float)
-        # nearest node: |X|^2 - 2 X.P + |P|^2
-        d2 = (np.einsum("ckd,ckd->ck", self.X, self.X)[None]
-              - 2.0 * np.einsum("md,ckd->mck", X, self.X))
-        k0 = np.argmin(d2, axis=2)
-        L = np.take_along_axis(self.L[None].repeat(len(X), 0), k0[..., None], axis=2)[..., 0]
         lo, hi = self.L[None, :, 0], self.L[None, :, -1]
-        F, H = self.evaluate(L, derivative=True)
+        L = self.nearest_node(X)
+        F, d1, d2 = self._hermite(L, 1)
         R = X[:, None] - F
         err = np.einsum("mcd,mcd->mc", R, R)
-        a = np.full(L.shape, float(alpha))
+        a = np.ones(L.shape)
+        thr = tol * self.step[None]
         for _ in range(max_iter):
-            dL = np.einsum("mcd,mcd->mc", H, R)
-            L_new = np.clip(L + a * dL, lo, hi)
-            F_new, H_new = self.evaluate(L_new, derivative=True)
-            R_new = X[:, None] - F_new
-            err_new = np.einsum("mcd,mcd->mc", R_new, R_new)
-            ok = err_new <= err + 1e-15
-            delta = np.where(ok, np.abs(L_new - L), 0.0)
-            L = np.where(ok, L_new, L)
-            F = np.where(ok[..., None], F_new, F)
-            H = np.where(ok[..., None], H_new, H)
-            R = np.where(ok[..., None], R_new, R)
-            err = np.where(ok, err_new, err)
-            a = np.where(ok, np.minimum(a * 1.5, alpha), a * 0.5)
-            if np.all((ok & (delta < tol * self.step[None])) | (a < 1e-6)):
+            g = np.einsum("mcd,mcd->mc", d1, R)
+            n2 = np.einsum("mcd,mcd->mc", d1, d1)
+            hess = n2 - np.einsum("mcd,mcd->mc", d2, R)
+            step = a * np.where(hess > 0.2 * n2, g / np.where(hess > 0, hess, 1.0), g / n2)
+            L_try = np.clip(L + step, lo, hi)
+            if np.all(np.abs(L_try - L) < thr):
                 break
+            F_t, d1_t, d2_t = self._hermite(L_try, 1)
+            R_t = X[:, None] - F_t
+            err_t = np.einsum("mcd,mcd->mc", R_t, R_t)
+            ok = err_t <= err * (1.0 + 1e-12) + 1e-300
+            okd = ok[..., None]
+            L = np.where(ok, L_try, L)
+            F, d1, d2 = np.where(okd, F_t, F), np.where(okd, d1_t, d1), np.where(okd, d2_t, d2)
+            R, err = np.where(okd, R_t, R), np.where(ok, err_t, err)
+            a = np.where(ok, 1.0, a * 0.5)
         return L, F
 
 

@@ -1,0 +1,453 @@
+"""``ExpressionModel``: the eight expression manifolds, their mixture, S0, and the model file.
+
+Inference per frame (paper section 4, "Estimate X"): for every expression c,
+Algorithm 2 projects the observed deformation X~ on manifold c (X_hat_c, L_c);
+eq. 8 gives log P(X~, L_c | c), eq. 9 the posterior with a uniform prior P(c),
+eq. 11 the estimate X_hat = sum_c P(c | X~, L_c) X_hat_c. All eight projections run
+as one batched Gauss-Newton search on the Algorithm-1 tables (numpy only).
+
+Model file (``FORMAT``/``VERSION`` below)
+----------------------------------------
+One ``.npz`` written with ``numpy.savez_compressed`` and read with
+``allow_pickle=False``. Every array is plain float64/int64; the metadata is a
+UTF-8 JSON document stored as the uint8 array ``meta_json`` inside the same
+file (one file to copy, and the JSON cannot drift from the arrays). Arrays:
+
+- ``S0`` (42, 3): the neutral shape, head frame mm.
+- per expression ``e`` (names ``"<e>__<field>"``): ``samples`` (n, 126) training
+  deformations (row 0 the neutral), ``dimensions`` (n,), ``tangents`` (n, 126),
+  ``L`` (n,), ``parent`` (n,), ``curve_L`` (K,), ``curve_X`` (K, 126),
+  ``curve_H`` (K, 126), ``mix_weights`` (M,), ``mix_mu`` (M,), ``mix_sd`` (M,),
+  ``mix_var`` (M, 126).
+
+The JSON holds ``format``, ``version``, ``landmark_names``, ``expressions``,
+per-expression ``sigma``, ``L_max``, ``n_samples``, the frontal ``projection``
+used for pixel figures, the inference ``params`` and the training
+``provenance`` (sources, render folders, frame counts, times, versions).
+
+Loading validates everything (format, version, names, shapes, finiteness,
+monotone tables) and raises :class:`FileFormatError` with the reason; a
+foreign, truncated, tampered or pickle-bearing file never reaches numpy's
+internals unguarded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+import zlib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from facemanifold.errors import FileFormatError, InputError, NotFittedError
+from facemanifold.io.atomic import atomic_open
+from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES, N_LANDMARKS, SHAPE_DIM
+from facemanifold.manifold.additive import AdditiveResult, backfit
+from facemanifold.manifold.expression_manifold import Curve, ExpressionManifold
+from facemanifold.manifold.mixture import ManifoldMixture, posterior, posterior_mean
+
+FORMAT = "facemanifold.expression_model"
+VERSION = 1
+
+
+@dataclass
+class FrontalProjection:
+    """The frontal pinhole view used for pixel figures (paper section 5.1: 640 x 480).
+
+    The head sits at ``distance_mm`` on the optical axis, frontal pose
+    (``geometry.R_FRONTAL``), principal point at the image centre.
+    """
+
+    focal_px: float = 888.9
+    distance_mm: float = 650.0
+    width: int = 640
+    height: int = 480
+
+    @property
+    def px_per_mm(self) -> float:
+        """Image-plane scale at the head's depth (converts a px sigma to mm)."""
+        return self.focal_px / self.distance_mm
+
+    def project(self, S: np.ndarray) -> np.ndarray:
+        """Head-frame points (..., 42, 3) mm -> pixels (..., 42, 2)."""
+        S = np.asarray(S, dtype=float)
+        # R_FRONTAL = diag(1, -1, -1): camera = (x, -y, d - z)
+        x, y, z = S[..., 0], -S[..., 1], self.distance_mm - S[..., 2]
+        u = self.focal_px * x / z + (self.width / 2.0 - 0.5)
+        v = self.focal_px * y / z + (self.height / 2.0 - 0.5)
+        return np.stack([u, v], axis=-1)
+
+
+@dataclass
+class Inference:
+    """Result of :meth:`ExpressionModel.infer` for one frame (C = 8 expressions).
+
+    ``X_hat`` (126,) eq. 11; ``posterior`` (8,) eq. 9; ``L`` (8,) manifold coordinates
+    (arc length, mm); ``L_scaled`` (8,) L / training maximum; ``X_per_expression``
+    (8, 126) the Algorithm-2 projections; ``log_likelihood`` (8,) eq. 8;
+    ``expression`` the argmax of the posterior.
+    """
+
+    X_hat: np.ndarray
+    posterior: np.ndarray
+    L: np.ndarray
+    L_scaled: np.ndarray
+    X_per_expression: np.ndarray
+    log_likelihood: np.ndarray
+    expression: str
+
+
+@dataclass
+class BatchInference:
+    """:meth:`ExpressionModel.infer_batch` for m frames: the fields of :class:`Inference`
+    with a leading frame axis, and ``expression`` a list."""
+
+    X_hat: np.ndarray
+    posterior: np.ndarray
+    L: np.ndarray
+    L_scaled: np.ndarray
+    X_per_expression: np.ndarray
+    log_likelihood: np.ndarray
+    expression: list[str] = field(default_factory=list)
+
+    def __getitem__(self, i: int) -> Inference:
+        return Inference(self.X_hat[i], self.posterior[i], self.L[i], self.L_scaled[i],
+                         self.X_per_expression[i], self.log_likelihood[i], self.expression[i])
+
+
+def _check_deformations(X: np.ndarray, name: str = "X") -> np.ndarray:
+    arr = np.asarray(X, dtype=float)
+    if arr.ndim not in (1, 2) or arr.shape[-1] != SHAPE_DIM:
+        raise InputError(f"{name}: expected shape ({SHAPE_DIM},) or (m, {SHAPE_DIM}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name}: contains NaN or inf")
+    return arr
+
+
+class ExpressionModel:
+    """All eight expression manifolds with the eq. 8 mixture (paper sections 2-4).
+
+    Parameters (keyword-only)
+    ----------
+    sigma : float or None
+        Tensor Voting scale for every manifold (None: the engine's default per manifold).
+    n_components : int
+        Mixture components per manifold (eq. 8).
+    fit_noise_mm : float
+        Perturbation (mm per coordinate) of the training samples whose Algorithm-2
+        residuals give Sigma (see :mod:`facemanifold.manifold.mixture`).
+    n_perturb : int
+        Perturbed copies per training sample.
+    var_floor_mm2 : float
+        Floor of every diagonal entry of Sigma, mm^2.
+    noise_mm : float
+        Default observation noise (mm per coordinate) added to Sigma at inference.
+    n_curve : int
+        Nodes of each Algorithm-1 table.
+    engine : callable or None
+        Tensor Voting factory (default ``facemanifold.tensor_voting.TensorVoting``).
+    tv_kwargs : dict or None
+        Extra engine arguments.
+    seed : int
+        Seed of the perturbations.
+    """
+
+    def __init__(self, *, sigma: float | None = None, n_components: int = 3,
+                 fit_noise_mm: float = 0.5, n_perturb: int = 4, var_floor_mm2: float = 0.01,
+                 noise_mm: float = 0.0, n_curve: int = 101, engine=None,
+                 tv_kwargs: dict | None = None, seed: int = 0) -> None:
+        self.sigma = sigma
+        self.n_components = n_components
+        self.fit_noise_mm = fit_noise_mm
+        self.n_perturb = n_perturb
+        self.var_floor_mm2 = var_floor_mm2
+        self.noise_mm = noise_mm
+        self.n_curve = n_curve
+        self.engine = engine
+        self.tv_kwargs = tv_kwargs
+        self.seed = seed
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, samples: Mapping[str, np.ndarray], *, S0: np.ndarray,
+            provenance: dict | None = None,
+            projection: FrontalProjection | None = None) -> ExpressionModel:
+        """Learn the eight manifolds. ``samples``: expression id -> deformations (n, 126)."""
+        missing = [e for e in EXPRESSIONS if e not in samples]
+        if missing:
+            raise InputError(f"training samples missing for expressions {missing}")
+        S0 = np.asarray(S0, dtype=float)
+        if S0.shape != (N_LANDMARKS, 3) or not np.all(np.isfinite(S0)):
+            raise InputError(f"S0: expected a finite (42, 3) array, got {S0.shape}")
+        rng = np.random.default_rng(self.seed)
+        self.manifolds_: dict[str, ExpressionManifold] = {}
+        self.mixtures_: dict[str, ManifoldMixture] = {}
+        for e in EXPRESSIONS:
+            X = _check_deformations(samples[e], f"samples[{e!r}]")
+            m = ExpressionManifold(sigma=self.sigma, engine=self.engine, n_curve=self.n_curve,
+                                   tv_kwargs=self.tv_kwargs).fit(np.atleast_2d(X))
+            self.manifolds_[e] = m
+            Xs = m.samples_
+            Xp = np.repeat(Xs, self.n_perturb, axis=0)
+            Xp = Xp + rng.normal(0.0, self.fit_noise_mm, Xp.shape)
+            Xh, Lh = m.project(Xp)
+            self.mixtures_[e] = ManifoldMixture(
+                n_components=self.n_components, var_floor=self.var_floor_mm2
+            ).fit(Lh, Xp - Xh)
+        self.S0_ = S0
+        self.projection_ = projection or FrontalProjection()
+        self.provenance_ = dict(provenance or {})
+        self._stack()
+        return self
+
+    def _stack(self) -> None:
+        curves = [self.manifolds_[e].curve_ for e in EXPRESSIONS]
+        K = {c.L.shape[1] for c in curves}
+        if len(K) != 1:
+            raise InputError(f"all manifolds need the same table size, got {sorted(K)}")
+        self.curve_ = Curve(np.concatenate([c.L for c in curves]),
+                            np.concatenate([c.X for c in curves]),
+                            np.concatenate([c.H for c in curves]))
+        self.L_max_ = np.array([self.manifolds_[e].L_max_ for e in EXPRESSIONS])
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "curve_"):
+            raise NotFittedError("ExpressionModel is not fitted; call fit() or load()")
+
+    @property
+    def expressions(self) -> tuple[str, ...]:
+        return EXPRESSIONS
+
+    def table1(self) -> dict[str, float]:
+        """Share of training samples voted 1-D, per expression (paper Table 1)."""
+        self._check_fitted()
+        return {e: float(np.mean(self.manifolds_[e].dimensions_ == 1)) for e in EXPRESSIONS}
+
+    def training_samples(self) -> np.ndarray:
+        """All training deformations of all expressions (the neutral once), (n, 126)."""
+        self._check_fitted()
+        rows = [self.manifolds_[e].samples_[1:] for e in EXPRESSIONS]
+        return np.vstack([np.zeros((1, SHAPE_DIM)), *rows])
+
+    # ------------------------------------------------------------------ inference
+    def infer_batch(self, X_tilde: np.ndarray, *, noise_mm: float | None = None
+                    ) -> BatchInference:
+        """Eq. 8, 9, 11 for m frames: X_tilde (m, 126) -> :class:`BatchInference`."""
+        self._check_fitted()
+        X = np.atleast_2d(_check_deformations(X_tilde, "X_tilde"))
+        noise = self.noise_mm if noise_mm is None else float(noise_mm)
+        L, X_per = self.curve_.project(X)  # Algorithm 2 on all 8 manifolds
+        ll = np.column_stack([
+            self.mixtures_[e].log_likelihood(X, L[:, c], X_per[:, c], noise**2)
+            for c, e in enumerate(EXPRESSIONS)
+        ])
+        post = posterior(ll)
+        X_hat = posterior_mean(post, X_per)
+        best = np.argmax(post, axis=1)
+        return BatchInference(X_hat=X_hat, posterior=post, L=L, L_scaled=L / self.L_max_[None],
+                              X_per_expression=X_per, log_likelihood=ll,
+                              expression=[EXPRESSIONS[i] for i in best])
+
+    def infer(self, X_tilde: np.ndarray, *, noise_mm: float | None = None) -> Inference:
+        """One frame: X_tilde (126,) -> :class:`Inference` (paper Algorithm 3, 'Estimate X')."""
+        X = _check_deformations(X_tilde, "X_tilde")
+        if X.ndim != 1:
+            raise InputError(f"X_tilde: infer takes one frame (126,), got {X.shape}; use infer_batch")
+        return self.infer_batch(X[None], noise_mm=noise_mm)[0]
+
+    def project(self, X: np.ndarray, *, noise_mm: float | None = None) -> np.ndarray:
+        """Eq. 11 estimate, the baselines' interface: (m, 126) or (126,) -> same shape."""
+        out = self.infer_batch(X, noise_mm=noise_mm).X_hat
+        return out[0] if np.ndim(X) == 1 else out
+
+    def project_on(self, expression: str, X: np.ndarray, *, method: str = "table"):
+        """Algorithm 2 on one manifold: (X_hat, L) (see ``ExpressionManifold.project``)."""
+        return self._manifold(expression).project(X, method=method)
+
+    def additive(self, X: np.ndarray, **kwargs) -> AdditiveResult:
+        """Additive mode X ~ sum_c f_c(L_c) by backfitting (:mod:`.additive`)."""
+        self._check_fitted()
+        return backfit(self.curve_, np.atleast_2d(_check_deformations(X)), **kwargs)
+
+    def synthesize(self, expression: str, L, *, scaled: bool = False,
+                   method: str = "table") -> np.ndarray:
+        """Algorithm 1: manifold coordinate(s) -> deformation(s) X (126,) or (m, 126).
+
+        ``L`` is the arc-length coordinate (mm), or L / L_max with ``scaled=True``.
+        ``method="table"`` (numpy only) or ``"traverse"`` (live Tensor Voting).
+        """
+        m = self._manifold(expression)
+        L_arr = np.asarray(L, dtype=float)
+        if scaled:
+            L_arr = L_arr * m.L_max_
+        return m.map_L(L_arr if L_arr.ndim else float(L_arr), method=method)
+
+    def shape(self, X: np.ndarray) -> np.ndarray:
+        """Deformation(s) (..., 126) -> landmark positions S0 + X (..., 42, 3)."""
+        self._check_fitted()
+        X = np.asarray(X, dtype=float)
+        return self.S0_ + X.reshape(*X.shape[:-1], N_LANDMARKS, 3)
+
+    def _manifold(self, expression: str) -> ExpressionManifold:
+        self._check_fitted()
+        if expression not in self.manifolds_:
+            raise InputError(f"unknown expression {expression!r}; expected one of {EXPRESSIONS}")
+        return self.manifolds_[expression]
+
+    # ------------------------------------------------------------------ file
+    def _meta(self) -> dict:
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "landmark_names": list(LANDMARK_NAMES),
+            "expressions": list(EXPRESSIONS),
+            "shape_dim": SHAPE_DIM,
+            "manifolds": {
+                e: {"sigma": self.manifolds_[e].sigma_, "L_max": self.manifolds_[e].L_max_,
+                    "n_samples": int(len(self.manifolds_[e].samples_))}
+                for e in EXPRESSIONS
+            },
+            "projection": asdict(self.projection_),
+            "params": {
+                "sigma": self.sigma, "n_components": self.n_components,
+                "fit_noise_mm": self.fit_noise_mm, "n_perturb": self.n_perturb,
+                "var_floor_mm2": self.var_floor_mm2, "noise_mm": self.noise_mm,
+                "n_curve": self.n_curve, "seed": self.seed,
+                "tv_kwargs": dict(self.tv_kwargs or {}),
+            },
+            "provenance": self.provenance_,
+        }
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model file atomically (format in the module docstring)."""
+        self._check_fitted()
+        arrays: dict[str, np.ndarray] = {"S0": self.S0_}
+        for e in EXPRESSIONS:
+            m, mix = self.manifolds_[e], self.mixtures_[e]
+            for name, arr in (
+                ("samples", m.samples_), ("dimensions", m.dimensions_.astype(np.int64)),
+                ("tangents", m.tangents_), ("L", m.L_), ("parent", m.parent_.astype(np.int64)),
+                ("curve_L", m.curve_.L[0]), ("curve_X", m.curve_.X[0]),
+                ("curve_H", m.curve_.H[0]), ("mix_weights", mix.weights_),
+                ("mix_mu", mix.mu_), ("mix_sd", mix.sd_), ("mix_var", mix.var_),
+            ):
+                arrays[f"{e}__{name}"] = np.asarray(arr)
+        meta = json.dumps(self._meta(), allow_nan=False).encode("utf-8")
+        arrays["meta_json"] = np.frombuffer(meta, dtype=np.uint8)
+        path = Path(path)
+        with atomic_open(path, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, engine=None) -> ExpressionModel:
+        """Read and validate a model file; raises :class:`FileFormatError` on any problem."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileFormatError(f"model file not found: {path}")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except ValueError as exc:
+            if "pickle" in str(exc).lower() or "object" in str(exc).lower():
+                raise FileFormatError(
+                    f"{path}: refusing a model file with pickled (object) arrays"
+                ) from None
+            raise FileFormatError(f"{path}: not a readable NPZ model file ({exc})") from None
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
+            raise FileFormatError(f"{path}: not a readable NPZ model file "
+                                  f"(truncated or foreign?) ({type(exc).__name__}: {exc})") from None
+        return cls._from_arrays(arrays, path, engine=engine)
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict, path: Path, *, engine=None) -> ExpressionModel:
+        def bad(msg: str) -> FileFormatError:
+            return FileFormatError(f"{path}: {msg}")
+
+        if "meta_json" not in arrays:
+            raise bad("no 'meta_json' entry: not a facemanifold model file")
+        raw = arrays["meta_json"]
+        if raw.dtype != np.uint8 or raw.ndim != 1:
+            raise bad("'meta_json' is not a uint8 byte array")
+        try:
+            meta = json.loads(raw.tobytes().decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise bad(f"metadata is not valid JSON ({exc})") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise bad(f"not a facemanifold expression model (format {meta.get('format')!r})"
+                      if isinstance(meta, dict) else "metadata is not a JSON object")
+        if meta.get("version") != VERSION:
+            raise bad(f"model file version {meta.get('version')!r}; this facemanifold reads {VERSION}")
+        if list(meta.get("expressions", [])) != list(EXPRESSIONS):
+            raise bad(f"expression ids {meta.get('expressions')!r} differ from {list(EXPRESSIONS)}")
+        if list(meta.get("landmark_names", [])) != list(LANDMARK_NAMES):
+            raise bad("landmark names differ from this facemanifold's 42-landmark model")
+        try:
+            params = dict(meta["params"])
+            mani_meta = {e: dict(meta["manifolds"][e]) for e in EXPRESSIONS}
+            proj = FrontalProjection(**meta["projection"])
+            provenance = dict(meta.get("provenance", {}))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise bad(f"metadata missing or malformed field ({exc})") from None
+
+        def get(name: str, shape: tuple, integer: bool = False) -> np.ndarray:
+            if name not in arrays:
+                raise bad(f"array {name!r} is missing")
+            a = arrays[name]
+            if a.dtype.kind not in ("iu" if integer else "fiu"):
+                raise bad(f"array {name!r} has dtype {a.dtype}, expected numeric")
+            if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+                raise bad(f"array {name!r} has shape {a.shape}, expected {shape}")
+            a = a.astype(np.int64 if integer else np.float64)
+            if not np.all(np.isfinite(a)):
+                raise bad(f"array {name!r} contains NaN or inf")
+            return a
+
+        model = cls(engine=engine, **{k: v for k, v in params.items()
+                                      if k in ("sigma", "n_components", "fit_noise_mm",
+                                               "n_perturb", "var_floor_mm2", "noise_mm",
+                                               "n_curve", "seed", "tv_kwargs")})
+        model.S0_ = get("S0", (N_LANDMARKS, 3))
+        model.projection_ = proj
+        model.provenance_ = provenance
+        model.manifolds_, model.mixtures_ = {}, {}
+        D = SHAPE_DIM
+        for e in EXPRESSIONS:
+            n = int(mani_meta[e].get("n_samples", -1))
+            samples = get(f"{e}__samples", (n, D))
+            m = ExpressionManifold(sigma=model.sigma, engine=engine, n_curve=model.n_curve,
+                                   tv_kwargs=model.tv_kwargs)
+            m.samples_ = samples
+            m.dimensions_ = get(f"{e}__dimensions", (n,), integer=True)
+            m.tangents_ = get(f"{e}__tangents", (n, D))
+            m.L_ = get(f"{e}__L", (n,))
+            m.parent_ = get(f"{e}__parent", (n,), integer=True)
+            cL = get(f"{e}__curve_L", (None,))
+            K = len(cL)
+            if K < 2 or not np.all(np.diff(cL) > 0):
+                raise bad(f"table {e}__curve_L is not strictly increasing")
+            m.curve_ = Curve(cL, get(f"{e}__curve_X", (K, D)), get(f"{e}__curve_H", (K, D)))
+            try:
+                m.sigma_ = float(mani_meta[e]["sigma"])
+                m.L_max_ = float(mani_meta[e]["L_max"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise bad(f"metadata of {e!r} malformed ({exc})") from None
+            if not (np.isfinite(m.sigma_) and m.sigma_ > 0 and np.isfinite(m.L_max_) and m.L_max_ > 0):
+                raise bad(f"metadata of {e!r}: sigma and L_max must be positive")
+            mix = ManifoldMixture(n_components=model.n_components, var_floor=model.var_floor_mm2)
+            mix.weights_ = get(f"{e}__mix_weights", (None,))
+            M = len(mix.weights_)
+            mix.mu_ = get(f"{e}__mix_mu", (M,))
+            mix.sd_ = get(f"{e}__mix_sd", (M,))
+            mix.var_ = get(f"{e}__mix_var", (M, D))
+            if M < 1 or np.any(mix.weights_ <= 0) or np.any(mix.sd_ <= 0) or np.any(mix.var_ <= 0):
+                raise bad(f"mixture of {e!r} has non-positive weights or variances")
+            model.manifolds_[e], model.mixtures_[e] = m, mix
+        try:
+            model._stack()
+        except InputError as exc:
+            raise bad(str(exc)) from None
+        return model
