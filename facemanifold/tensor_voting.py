@@ -191,7 +191,7 @@ class TensorVoting:
         max_voters: int = 32,
         radius: float = 3.0,
         max_dim: int | None = None,
-        curvature_penalty: float = 0.01,
+        curvature_penalty: float = 1.0,
     ) -> None:
         self.sigma = sigma
         self.k = k

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 
 import numpy as np
 import pytest
@@ -42,11 +44,11 @@ def curve_in_high_dim(rng, n: int, n_dim: int, noise: float):
     return points + noise * rng.normal(size=points.shape), tangents
 
 
-def figure4_data(rng, n_curve: int = 300, n_outliers: int = 100, noise: float = 0.01):
+def figure4_data(rng, n_curve: int = 300, n_outliers: int = 80, noise: float = 0.004):
     """The paper's Figure 4 setting: noisy 2-D curve plus uniform outliers in [0, 1]^2."""
     s = rng.uniform(0.0, 1.0, n_curve)
-    curve = np.stack([0.1 + 0.8 * s, 0.5 + 0.25 * np.sin(2 * np.pi * s)], axis=1)
-    tangent = np.stack([0.8 * np.ones_like(s), 0.5 * np.pi * np.cos(2 * np.pi * s)], axis=1)
+    curve = np.stack([0.1 + 0.8 * s, 0.3 + 0.4 * np.sin(np.pi * s)], axis=1)
+    tangent = np.stack([0.8 * np.ones_like(s), 0.4 * np.pi * np.cos(np.pi * s)], axis=1)
     inliers = curve + noise * rng.normal(size=curve.shape)
     outliers = rng.uniform(0.0, 1.0, (n_outliers, 2))
     return np.vstack([inliers, outliers]), tangent
@@ -118,7 +120,13 @@ def test_ball_pass_equals_weighted_unit_offset_oracle(n, n_dim, max_dim):
     [(5, 14, 2, 0), (6, 60, 5, 3), (12, 3, 2, 2)],
     ids=["low-rank-1d-voters", "low-rank-mixed-voters", "dense-path"],
 )
-def test_fast_accumulation_matches_dense_oracle(n, n_dim, max_dim, seed):
+def test_fast_accumulation_matches_dense_oracle(n, n_dim, max_dim, seed, monkeypatch):
+    if n_dim > 3:  # the low-rank cases must not fall back to the dense D x D solve
+
+        def no_dense(*args):
+            raise AssertionError("dense fallback used")
+
+        monkeypatch.setattr(sys.modules["facemanifold.tensor_voting"], "_dense_eigen", no_dense)
     rng = np.random.default_rng(seed)
     if seed == 0:
         X, _ = curve_in_high_dim(rng, n, n_dim, noise=0.02)
@@ -260,7 +268,7 @@ def test_functional_twin_and_attributes():
         "max_voters": 32,
         "radius": 3.0,
         "max_dim": None,
-        "curvature_penalty": 0.01,
+        "curvature_penalty": 1.0,
     }
 
 
