@@ -225,7 +225,9 @@ class TensorVoting:
         tree = cKDTree(X)
         sigma = self._resolve_sigma(X, tree)
         max_voters = min(int(self.max_voters), n)
-        dist, idx = tree.query(X, k=min(max_voters + 1, n), distance_upper_bound=self.radius * sigma)
+        dist, idx = tree.query(
+            X, k=min(max_voters + 1, n), distance_upper_bound=self.radius * sigma
+        )
         dist = np.atleast_2d(dist)
         idx = np.atleast_2d(idx)
 
@@ -361,7 +363,9 @@ class TensorVoting:
 
     def _check_dim(self, dim: int) -> int:
         if isinstance(dim, bool) or not float(dim).is_integer() or not 1 <= dim <= self.max_dim_:
-            raise InputError(f"dim must be an integer in 1 .. max_dim_ = {self.max_dim_}, got {dim!r}")
+            raise InputError(
+                f"dim must be an integer in 1 .. max_dim_ = {self.max_dim_}, got {dim!r}"
+            )
         return int(dim)
 
     def _resolve_sigma(self, X: np.ndarray, tree: cKDTree) -> float:
@@ -404,8 +408,12 @@ class TensorVoting:
                 keep = min(max_dim + 1, n_cols)
                 mu[sl, :keep] = vals[:, :keep]
                 kt = min(max_dim, n_cols)
-                scale = np.where(vals[:, :kt] > 0, 1.0 / np.sqrt(np.maximum(vals[:, :kt], 1e-300)), 0.0)
-                top[sl, :, :kt] = np.einsum("bmd,bmk->bdk", rows_b, vecs[:, :, :kt]) * scale[:, None, :]
+                scale = np.where(
+                    vals[:, :kt] > 0, 1.0 / np.sqrt(np.maximum(vals[:, :kt], 1e-300)), 0.0
+                )
+                top[sl, :, :kt] = (
+                    np.einsum("bmd,bmk->bdk", rows_b, vecs[:, :, :kt]) * scale[:, None, :]
+                )
             else:
                 cov = rows_b.transpose(0, 2, 1) @ rows_b
                 vals, vecs = np.linalg.eigh(cov)
@@ -482,11 +490,14 @@ class TensorVoting:
         inv_vt = np.where(curved, 1.0 / np.where(vt > 0, vt, 1.0), 0.0)
         that = tail[:, None, :] * strict[None] * inv_vt[:, :, None]
         circle = np.cos(2 * theta)[:, :, None] * nhat - np.sin(2 * theta)[:, :, None] * that
-        safe_theta_l = np.where(curved, theta * length[:, None] / np.where(sin_t > 0, sin_t, 1.0), 0.0)
+        safe_theta_l = np.where(
+            curved, theta * length[:, None] / np.where(sin_t > 0, sin_t, 1.0), 0.0
+        )
         kappa_sigma2 = 4.0 * sin2 / safe_l2[:, None] * self.sigma_**2
         w_curve = np.where(
             curved,
-            g * np.exp(-(safe_theta_l**2) * self._inv_sigma2 - self.curvature_penalty * kappa_sigma2),
+            g
+            * np.exp(-(safe_theta_l**2) * self._inv_sigma2 - self.curvature_penalty * kappa_sigma2),
             0.0,
         )
         # Tangent column k is removed by every component t >= k: reverse cumulative sum.

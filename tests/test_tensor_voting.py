@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import sys
 
-
 import numpy as np
 import pytest
 
 from facemanifold import InputError, NotFittedError, TensorVoting, TensorVotingQuery, tensor_voting
-
 
 
 # ----------------------------------------------------------------- helpers
@@ -183,9 +181,11 @@ def test_curve_in_r126_dimension_tangent_and_off_manifold_saliency():
     on = X[50:350:10]
     on_manifold = tv.query(on, dim=1).saliency
     normals = rng.normal(size=on.shape)
-    normals -= (normals * true_tangent[50:350:10]).sum(1, keepdims=True) * true_tangent[
-        50:350:10
-    ] / (true_tangent[50:350:10] ** 2).sum(1, keepdims=True)
+    normals -= (
+        (normals * true_tangent[50:350:10]).sum(1, keepdims=True)
+        * true_tangent[50:350:10]
+        / (true_tangent[50:350:10] ** 2).sum(1, keepdims=True)
+    )
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     off_manifold = tv.query(on + tv.sigma_ * normals, dim=1).saliency
     assert (off_manifold < on_manifold).all()
