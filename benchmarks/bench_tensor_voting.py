@@ -1,0 +1,115 @@
+"""Speed of the Tensor Voting engine in R^126 (42 landmarks x 3).
+
+Run ``python benchmarks/bench_tensor_voting.py``; a suite runner calls ``run()``.
+Samples lie on a noisy smooth 1-D curve, like an expression manifold. BLAS is
+pinned to one thread before numpy loads: the matrices here are small, and threads
+competing for shared cores only add latency.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from facemanifold import TensorVoting  # noqa: E402
+
+AMBIENT = 126
+FIT_TARGETS_S = {100: None, 500: 1.0, 2000: None}
+QUERY_TARGET_MS = 0.25
+
+
+def expression_like_curve(n: int, rng: np.random.Generator, noise: float = 0.002) -> np.ndarray:
+    """n samples of a smooth curve in R^126 with Gaussian noise (per coordinate)."""
+    t = np.sort(rng.uniform(0.0, 1.0, n))
+    freqs = np.arange(1, 4) * np.pi
+    amp_sin = rng.normal(size=(3, AMBIENT)) / np.sqrt(AMBIENT)
+    amp_cos = rng.normal(size=(3, AMBIENT)) / np.sqrt(AMBIENT)
+    phase = t[:, None] * freqs[None, :]
+    points = np.sin(phase) @ amp_sin + np.cos(phase) @ amp_cos
+    return points + noise * rng.normal(size=points.shape)
+
+
+def time_fit(n: int, repeats: int = 3) -> tuple[float, TensorVoting]:
+    X = expression_like_curve(n, np.random.default_rng(n))
+    best = np.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        tv = TensorVoting().fit(X)
+        best = min(best, time.perf_counter() - start)
+    return best, tv
+
+
+def time_query(
+    tv: TensorVoting, calls: int = 2000, max_voters: int | None = None
+) -> tuple[float, float]:
+    """Median single-point ``query(x, dim=1)`` latency (ms) and mean voters used."""
+    if max_voters is not None:
+        tv._max_voters = max_voters  # same fitted model, fewer voters per receiver
+    rng = np.random.default_rng(1)
+    X = tv.X_
+    points = X[rng.integers(0, len(X), calls)] + 0.2 * tv.sigma_ * rng.normal(
+        size=(calls, X.shape[1])
+    ) / np.sqrt(X.shape[1])
+    for y in points[:50]:  # warm-up
+        tv.query(y, dim=1)
+    times = np.empty(calls)
+    voters = np.empty(calls)
+    for i, y in enumerate(points):
+        start = time.perf_counter()
+        result = tv.query(y, dim=1)
+        times[i] = time.perf_counter() - start
+        voters[i] = result.n_voters[0]
+    return float(np.median(times) * 1e3), float(voters.mean())
+
+
+def run() -> list[dict]:
+    """Benchmark rows: ``{name, value, unit, target}`` (target None: no target)."""
+    rows = []
+    fitted = {}
+    for n, target in FIT_TARGETS_S.items():
+        seconds, tv = time_fit(n, repeats=1 if n >= 2000 else 3)
+        fitted[n] = tv
+        rows.append(
+            {"name": f"fit n={n} D={AMBIENT}", "value": seconds, "unit": "s", "target": target}
+        )
+    tv = fitted[500]
+    default_voters = tv._max_voters
+    for voters in (default_voters, 16):
+        ms, used = time_query(tv, max_voters=voters)
+        rows.append(
+            {
+                "name": f"query 1 point dim=1, max_voters={voters} (mean {used:.1f} used), n=500",
+                "value": ms,
+                "unit": "ms",
+                "target": QUERY_TARGET_MS,
+            }
+        )
+    tv._max_voters = default_voters
+    return rows
+
+
+def main() -> None:
+    print(
+        f"machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} CPUs, python {platform.python_version()}, numpy {np.__version__}, "
+        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}"
+    )
+    rows = run()
+    width = max(len(r["name"]) for r in rows)
+    print(f"{'figure':<{width}}  {'value':>10}  unit  target  ok")
+    for r in rows:
+        target = "-" if r["target"] is None else f"{r['target']:g}"
+        ok = "-" if r["target"] is None else ("yes" if r["value"] <= r["target"] else "NO")
+        print(f"{r['name']:<{width}}  {r['value']:>10.4f}  {r['unit']:<4}  {target:>6}  {ok}")
+
+
+if __name__ == "__main__":
+    main()
