@@ -1,0 +1,677 @@
+"""The built-in rigged face, made by code (runs under bpy).
+
+    from scenes.blender.face_builder import build_face
+    rig = build_face()        # a FaceRig (scenes/blender/face_rig.py) in bpy.context.scene
+
+The skin is one closed surface (head + neck) that is star-shaped about a centre ``C``
+inside the head: a vertex's direction from ``C`` gives its 2-D parameter (azimuthal
+equidistant about the face's forward direction) and an analytic radius function gives
+its distance (skull superellipsoid + displacement fields for brow ridge, eye sockets,
+nose, cheeks, lips, chin, jaw, ears, neck). The parameter plane is triangulated once
+with Blender's constrained Delaunay (``mathutils.geometry.delaunay_2d_cdt``), with the
+eye openings and the mouth slit as holes and the vermilion borders as constraint
+edges, so the landmark vertices sit exactly on the lid margins and lip contours. Near
+the eyes the surface is the lid sphere about the eyeball centre, so the lid margins lie
+on a sphere of radius ``MARGIN_R`` (just outside the eyeball) and slide over it when the
+rig rotates them.
+
+All geometry here is numpy in the facemanifold head frame (mm: x subject's left, y up,
+z out of the face, origin between the eyeball centres); conversion to Blender happens
+once, in ``face_rig.local_m_from_head_mm``. Deterministic: no randomness at all.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenes.blender import face_materials as fmat
+from scenes.blender.face_rig import (
+    FaceRig,
+    compute_anchors,
+    ibug68_to_42,
+    local_m_from_head_mm,
+    rig_face,
+    smoothstep,
+)
+
+# --------------------------------------------------------------------------- dimensions (mm)
+
+EYE_X = 32.0  # eyeball centres at (+-EYE_X, 0, 0): 64 mm apart
+EYE_R = 12.0  # eyeball radius
+MARGIN_R = 12.6  # lid margins lie on this sphere about the eyeball centre
+LID_THICK = 1.4  # lid skin stands this far off the margin sphere
+C = np.array([0.0, -15.0, -80.0])  # star centre of the head surface
+# eye opening, in (dx, dy) about the eye centre, dx positive = lateral (towards the ear)
+EYE_INNER = (-10.6, -0.6)
+EYE_OUTER = (11.6, 1.2)
+EYE_UPPER = 5.0  # upper lid arc height above the corner line
+EYE_LOWER = 3.7
+EYE_SEG = 18  # segments per lid arc (landmarks at 1/3 and 2/3)
+MOUTH_Y = -63.0
+MOUTH_HALF = 24.0  # corners at x = +-24
+MOUTH_SEG = 24  # segments per lip along the slit (landmarks at 1/4, 1/2, 3/4)
+MOUTH_GAP = 0.6  # neutral slit height at the centre (lips touch at the corners)
+CHIN_Y = -118.0
+
+
+# --------------------------------------------------------------------------- parameter map
+
+
+def dir_from_q(q: np.ndarray) -> np.ndarray:
+    """(n, 2) azimuthal parameter (radians) -> (n, 3) unit directions from C (0 = +z)."""
+    q = np.atleast_2d(q)
+    rho = np.linalg.norm(q, axis=1)
+    s = np.where(rho > 1e-12, np.sin(rho) / np.maximum(rho, 1e-12), 1.0)
+    return np.column_stack([q[:, 0] * s, q[:, 1] * s, np.cos(rho)])
+
+
+def q_from_point(P: np.ndarray) -> np.ndarray:
+    """(n, 3) points -> (n, 2) parameter of their direction from C."""
+    d = np.atleast_2d(P) - C
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    rho = np.arccos(np.clip(d[:, 2], -1.0, 1.0))
+    h = np.hypot(d[:, 0], d[:, 1])
+    f = np.where(h > 1e-12, rho / np.maximum(h, 1e-12), 0.0)
+    return np.column_stack([d[:, 0] * f, d[:, 1] * f])
+
+
+# --------------------------------------------------------------------------- features
+
+
+def eye_contour(side: float) -> tuple[np.ndarray, np.ndarray]:
+    """Upper and lower lid margins (EYE_SEG + 1, 3) inner -> outer, at the same x values."""
+    t = np.linspace(0.0, 1.0, EYE_SEG + 1)
+    dx = EYE_INNER[0] + t * (EYE_OUTER[0] - EYE_INNER[0])
+    base = EYE_INNER[1] + t * (EYE_OUTER[1] - EYE_INNER[1])
+    up = base + EYE_UPPER * np.sin(np.pi * t**0.85) ** 0.95  # peak a little nasal of centre
+    lo = base - EYE_LOWER * np.sin(np.pi * t**1.15) ** 1.1  # lowest a little lateral
+    out = []
+    for dy in (up, lo):
+        z = np.sqrt(np.maximum(MARGIN_R**2 - dx**2 - dy**2, 0.0))
+        out.append(np.column_stack([side * (EYE_X + dx), dy, z]))
+    return out[0], out[1]
+
+
+def _lip_profiles(x):
+    """Slit (upper inner, lower inner) and vermilion borders (upper, lower) heights at x."""
+    u = np.clip(np.abs(x) / MOUTH_HALF, 0.0, 1.0)
+    bow = 1.0 - u**2
+    y_ui = MOUTH_Y + 0.25 + 1.4 * bow  # slit bows slightly upwards
+    y_li = y_ui - MOUTH_GAP * bow
+    h_up = 8.4 * bow**0.75 - 1.4 * np.exp(-((x / 2.6) ** 2)) * bow  # cupid's bow dip
+    h_lo = 9.6 * bow**0.62
+    return y_ui, y_li, y_ui + h_up, y_li - h_lo
+
+
+def landmark_targets() -> dict:
+    """iBUG-68 index -> approximate 3-D target on the face (exact for eyes and lips' x)."""
+    T = {}
+    # jaw line 0..16: face outline from the right ear-level to the left
+    for k in range(17):
+        a = np.pi * k / 16.0
+        T[k] = np.array([-68.0 * np.cos(a) * (0.72 + 0.28 * np.sin(a) ** 0.3) ** -0 * (1 - 0.28 * np.sin(a) ** 4),
+                         -12.0 - (CHIN_Y + 12.0) * -np.sin(a) ** 1.0,
+                         -40.0 + 52.0 * np.sin(a) ** 2])
+    # brows 17..26 (right outer -> right inner, left inner -> left outer)
+    bx = np.array([48.0, 40.0, 30.5, 21.0, 12.5])
+    by = np.array([13.5, 17.5, 19.0, 18.0, 15.0])
+    for j in range(5):
+        T[17 + j] = np.array([-bx[j], by[j], 20.0])
+        T[26 - j] = np.array([bx[j], by[j], 20.0])
+    # nose 27..35
+    for k, yy in zip((27, 28, 29, 30), (3.0, -9.0, -21.0, -33.0)):
+        T[k] = np.array([0.0, yy, 40.0])
+    for k, xx, yy in ((31, -12.5, -42.0), (32, -6.5, -44.5), (33, 0.0, -45.5), (34, 6.5, -44.5),
+                      (35, 12.5, -42.0)):
+        T[k] = np.array([xx, yy, 30.0])
+    # eyes 36..47 (exact, from the lid margins)
+    for side, (inner, up_i, up_o, outer, lo_o, lo_i) in (
+            (-1.0, (39, 38, 37, 36, 41, 40)), (1.0, (42, 43, 44, 45, 46, 47))):
+        up, lo = eye_contour(side)
+        k1, k2 = EYE_SEG // 3, 2 * EYE_SEG // 3
+        T[inner], T[outer] = up[0], up[-1]
+        T[up_i], T[up_o], T[lo_i], T[lo_o] = up[k1], up[k2], lo[k1], lo[k2]
+    # outer lips 48..59 and inner lips 60..67
+    xo = {48: -MOUTH_HALF, 49: -15.0, 50: -6.0, 51: 0.0, 52: 6.0, 53: 15.0, 54: MOUTH_HALF,
+          55: 15.0, 56: 6.0, 57: 0.0, 58: -6.0, 59: -15.0}
+    for k, xx in xo.items():
+        y_ui, y_li, y_uo, y_lo = _lip_profiles(np.array([xx]))
+        yy = y_uo[0] if 49 <= k <= 53 else (y_lo[0] if 55 <= k <= 59 else y_ui[0])
+        T[k] = np.array([xx, yy, 25.0])
+    xi = {60: -MOUTH_HALF, 61: -12.0, 62: 0.0, 63: 12.0, 64: MOUTH_HALF, 65: 12.0, 66: 0.0, 67: -12.0}
+    for k, xx in xi.items():
+        y_ui, y_li, _, _ = _lip_profiles(np.array([xx]))
+        T[k] = np.array([xx, y_ui[0] if 61 <= k <= 63 else y_li[0], 25.0])
+    return T
+
+
+def _base_radius(d: np.ndarray) -> np.ndarray:
+    """Skull + face mass: a superellipsoid about C with per-octant semi-axes."""
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    ay = np.where(dy > 0, 128.0, 112.0)
+    az = np.where(dz > 0, 97.0, 95.0)
+    ax = 75.0 * (1.0 - 0.30 * smoothstep(-dy / 0.85)) * (1.0 - 0.08 * smoothstep(dy / 0.9))
+    p = 2.35
+    s = np.abs(dx / ax) ** p + np.abs(dy / ay) ** p + np.abs(dz / az) ** p
+    return s ** (-1.0 / p)
+
+
+def _g(u):
+    return np.exp(-u * u)
+
+
+def _face_radius(d: np.ndarray) -> np.ndarray:
+    """Radius along unit directions d (n, 3): base + displacement fields (mm)."""
+    r0 = _base_radius(d)
+    B = C + r0[:, None] * d
+    X, Y, Z = B[:, 0], B[:, 1], B[:, 2]
+    ax_ = np.abs(X)
+    front = smoothstep((d[:, 2] - 0.05) / 0.55)
+    D = np.zeros(len(d))
+    # lower face forward: maxilla + mandible + chin
+    D += 14.0 * smoothstep((-Y - 20.0) / 60.0) * _g(X / 46.0) * (1 - smoothstep((-Y - 112) / 25))
+    D += 7.0 * _g(X / 30.0) * _g((Y + 64.0) / 22.0)  # muzzle over the teeth
+    D += 6.0 * _g(X / 17.0) * _g((Y + 99.0) / 11.0)  # chin
+    D -= 2.2 * _g(X / 16.0) * _g((Y + 80.0) / 4.5)  # mentolabial sulcus
+    D += 4.0 * _g(X / 60.0) * _g((Y + 108.0) / 10.0)  # jaw line / chin bottom
+    # brow ridge, glabella, forehead
+    D += 5.5 * _g((Y - 15.5 + 0.0015 * X**2) / 7.5) * np.exp(-((X / 52.0) ** 4))
+    D += 2.0 * _g(X / 10.0) * _g((Y - 8.0) / 8.0)
+    # eye sockets and cheeks
+    D -= 7.0 * _g((ax_ - EYE_X) / 15.0) * _g((Y + 1.0) / 11.0)
+    D += 5.0 * _g((ax_ - 40.0) / 16.0) * _g((Y + 24.0) / 14.0)  # zygomatic / cheek
+    D += 2.0 * _g((ax_ - 55.0) / 12.0) * _g((Y + 10.0) / 10.0)  # cheekbone outer
+    D -= 1.6 * _g((ax_ - 46.0) / 10.0) * _g((Y + 52.0) / 18.0)  # under the cheekbone
+    # nose: ridge from the nasion to the tip, columella, alae
+    t = np.clip((4.0 - Y) / 37.0, 0.0, 1.0)  # 0 at the nasion, 1 at the tip (y = -33)
+    h = 3.0 + 21.0 * t**1.7
+    below = np.clip((-33.0 - Y) / 12.0, 0.0, 1.0)  # tip -> subnasale
+    h = h * (1.0 - below**1.6) + 4.0 * below
+    wid = 5.0 + 5.5 * t**1.5 + 1.5 * below
+    on = smoothstep((Y + 47.0) / 4.0) * smoothstep((12.0 - Y) / 8.0)
+    D += on * h * np.exp(-((X / wid) ** 2) * (1.0 + 0.4 * t))
+    D += 7.0 * _g((ax_ - 11.5) / 6.0) * _g((Y + 40.5) / 5.0)  # alae
+    D -= 2.0 * _g((ax_ - 5.5) / 3.0) * _g((Y + 44.0) / 2.0)  # nostril shadow dip
+    # philtrum: two ridges and a groove
+    D += 0.8 * _g((ax_ - 4.0) / 2.0) * _g((Y + 52.0) / 6.0) - 0.5 * _g(X / 2.0) * _g((Y + 52.0) / 6.0)
+    # lips
+    y_ui, y_li, y_uo, y_lo = _lip_profiles(X)
+    u = np.clip(np.abs(X) / MOUTH_HALF, 0.0, 1.3)
+    taper = np.sqrt(np.clip(1.0 - (u / 1.08) ** 2, 0.0, 1.0))
+    hu = np.maximum(y_uo - y_ui, 0.3)
+    hl = np.maximum(y_li - y_lo, 0.3)
+    fu = (Y - y_ui) / hu  # 0 at the slit, 1 at the upper vermilion border
+    fl = (y_li - Y) / hl
+    D += 3.2 * taper * _g((fu - 0.5) / 0.55) * (fu > -0.3)
+    D += 3.6 * taper * _g((fl - 0.45) / 0.55) * (fl > -0.3)
+    D += 0.6 * taper * _g((fu - 1.0) / 0.12)  # white roll at the vermilion border
+    slit_d = np.where(Y > y_ui, Y - y_ui, np.where(Y < y_li, y_li - Y, 0.0))
+    D -= 1.5 * _g(slit_d / 1.0) * np.sqrt(np.clip(1 - u**2, 0, 1))
+    D -= 1.2 * _g((ax_ - 27.0) / 3.0) * _g((Y - MOUTH_Y) / 4.0)  # corner dimples
+    D += 1.0 * _g((ax_ - 31.0) / 6.0) * _g((Y + 44.0 - 0.4 * (ax_ - 31)) / 10.0)  # nasolabial
+    r = r0 + D * front
+    # ears (on the sides, not frontal)
+    side = smoothstep((np.abs(d[:, 0]) - 0.6) / 0.3)
+    ear = _g((Y + 6.0) / 17.0) * _g((Z + 78.0) / 10.0)
+    r += 9.0 * side * ear
+    # neck: a vertical cylinder, smooth-max'ed with the head
+    r_neck = _neck_radius(d)
+    k = 5.0
+    r = k * np.logaddexp(r / k, r_neck / k)
+    return r
+
+
+def _neck_radius(d: np.ndarray) -> np.ndarray:
+    """Distance from C along d to a neck cylinder (axis x = 0, z = -52, r = 50, y >= -235)."""
+    ox, oz = C[0], C[2] + 52.0
+    a = d[:, 0] ** 2 + d[:, 2] ** 2
+    b = 2 * (ox * d[:, 0] + oz * d[:, 2])
+    c = ox**2 + oz**2 - 52.0**2
+    disc = np.maximum(b * b - 4 * a * c, 0.0)
+    t_cyl = (-b + np.sqrt(disc)) / np.maximum(2 * a, 1e-9)
+    t_plane = np.where(d[:, 1] < -1e-6, (-235.0 - C[1]) / np.minimum(d[:, 1], -1e-6), 1e9)
+    t = np.minimum(t_cyl, t_plane)
+    # fade the neck out for directions that point up (it is only below the head)
+    return np.where(d[:, 1] < -0.2, t, 0.0)
+
+
+def _eye_distance(P: np.ndarray, contours: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Distance (mm) of points to the nearest eye opening, and its side (+1/-1)."""
+    best = np.full(len(P), np.inf)
+    side_of = np.zeros(len(P))
+    for side, (up, lo) in contours.items():
+        ring = np.vstack([up, lo[1:-1]])
+        dd = np.linalg.norm(P[:, None, :2] - ring[None, :, :2], axis=2).min(axis=1)
+        # inside the opening (between the arcs) counts as distance 0
+        dx = P[:, 0] - up[0, 0]
+        sel = dd < best
+        best = np.where(sel, dd, best)
+        side_of = np.where(sel, side, side_of)
+        del dx
+    return best, side_of
+
+
+def surface_points(q: np.ndarray, contours: dict) -> np.ndarray:
+    """(n, 2) parameters -> (n, 3) skin points (head frame, mm)."""
+    d = dir_from_q(q)
+    r = _face_radius(d)
+    P = C + r[:, None] * d
+    dist, side = _eye_distance(P, contours)
+    w_eye = 1.0 - smoothstep((dist - 3.0) / 7.5)
+    sel = w_eye > 0
+    if np.any(sel):
+        E = np.column_stack([side[sel] * EYE_X, np.zeros(sel.sum()), np.zeros(sel.sum())])
+        R = MARGIN_R + LID_THICK * smoothstep(dist[sel] / 2.5)
+        dd = d[sel]
+        oc = C - E
+        b = -(dd * oc).sum(axis=1)
+        disc = b * b - ((oc * oc).sum(axis=1) - R * R)
+        t_sph = b + np.sqrt(np.maximum(disc, 0.0))
+        r_new = (1 - w_eye[sel]) * r[sel] + w_eye[sel] * np.where(disc > 0, t_sph, r[sel])
+        P[sel] = C + r_new[:, None] * dd
+    return P
+
+
+# --------------------------------------------------------------------------- sampling
+
+
+def _offset_loop(qloop: np.ndarray, dist_q: float) -> np.ndarray:
+    """Offset a closed CCW-or-CW loop outward (away from its centroid) by dist_q."""
+    n = len(qloop)
+    prev, nxt = np.roll(qloop, 1, axis=0), np.roll(qloop, -1, axis=0)
+    t = nxt - prev
+    t /= np.linalg.norm(t, axis=1, keepdims=True) + 1e-12
+    nrm = np.column_stack([t[:, 1], -t[:, 0]])
+    cen = qloop.mean(axis=0)
+    flip = ((qloop - cen) * nrm).sum(axis=1) < 0
+    nrm[flip] *= -1
+    del n
+    return qloop + dist_q * nrm
+
+
+def _resample_loop(loop: np.ndarray, n: int) -> np.ndarray:
+    closed = np.vstack([loop, loop[:1]])
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    s = np.concatenate([[0], np.cumsum(seg)])
+    t = np.linspace(0, s[-1], n, endpoint=False)
+    return np.column_stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])])
+
+
+def _spacing_mm(rho: np.ndarray) -> np.ndarray:
+    return np.interp(rho, [0.0, 0.5, 0.85, 1.25, 1.9, 2.5, np.pi], [3.0, 3.2, 4.2, 7.0, 12.0, 16.0, 16.0])
+
+
+def build_neutral_mesh() -> dict:
+    """The skin as numpy arrays (head frame mm) plus its landmarks and feature masks."""
+    from mathutils import Vector
+    from mathutils.geometry import delaunay_2d_cdt
+
+    R_APPROX = 100.0  # mm per radian of the parameter, for spacing only
+    contours = {s: eye_contour(s) for s in (1.0, -1.0)}
+    targets = landmark_targets()
+
+    fixed_P: list[np.ndarray] = []  # exact 3-D points (eye margins)
+    fixed_q: list[np.ndarray] = []  # parameter points whose position comes from the surface
+    holes: list[list[int]] = []
+    edges: list[tuple[int, int]] = []
+    n_fixed = 0
+    pts_q: list[np.ndarray] = []
+    exact: dict[int, np.ndarray] = {}
+
+    def add_points(q, P=None):
+        nonlocal n_fixed
+        start = n_fixed
+        for i, qq in enumerate(q):
+            pts_q.append(qq)
+            if P is not None:
+                exact[start + i] = P[i]
+        n_fixed += len(q)
+        return list(range(start, start + len(q)))
+
+    # eye openings: one loop each (upper inner->outer, lower outer->inner), exact on the sphere
+    eye_rings = {}
+    for side, (up, lo) in contours.items():
+        loopP = np.vstack([up, lo[-2:0:-1]])
+        loop_q = q_from_point(loopP)
+        ids = add_points(loop_q, loopP)
+        holes.append(ids)
+        eye_rings[side] = (ids, loop_q)
+    # mouth slit: upper inner right->left, lower inner left->right (corners shared)
+    xs = np.linspace(-MOUTH_HALF, MOUTH_HALF, MOUTH_SEG + 1)
+    y_ui, y_li, y_uo, y_lo = _lip_profiles(xs)
+    zq = 24.0
+    slitP = np.vstack([np.column_stack([xs, y_ui, np.full_like(xs, zq)]),
+                       np.column_stack([xs[-2:0:-1], y_li[-2:0:-1], np.full(MOUTH_SEG - 1, zq)])])
+    slit_q = q_from_point(slitP)
+    slit_ids = add_points(slit_q)
+    holes.append(slit_ids)
+    # vermilion borders as constraint polylines (from corner to corner)
+    xb = np.linspace(-MOUTH_HALF, MOUTH_HALF, 17)[1:-1]
+    _, _, yb_u, yb_l = _lip_profiles(xb)
+    for yb in (yb_u, yb_l):
+        bq = q_from_point(np.column_stack([xb, yb, np.full_like(xb, zq)]))
+        ids = add_points(bq)
+        chain = [slit_ids[0]] + ids + [slit_ids[MOUTH_SEG]]
+        edges += list(zip(chain[:-1], chain[1:]))
+    border_ids = list(range(n_fixed - 2 * len(xb), n_fixed))
+    del border_ids
+
+    # refinement rings around the openings (mm offsets)
+    ring_q = []
+    for side in contours:
+        _, lq = eye_rings[side]
+        for off, n in ((0.7, 36), (1.6, 36), (2.8, 36), (4.3, 34), (6.2, 32), (8.6, 30), (11.5, 28)):
+            ring_q.append(_resample_loop(_offset_loop(lq, off / R_APPROX), n))
+    for off, n in ((0.8, 52), (1.8, 52), (3.0, 52), (4.4, 50), (6.0, 48), (7.8, 46), (10.0, 44),
+                   (12.6, 42), (15.5, 40)):
+        ring_q.append(_resample_loop(_offset_loop(slit_q, off / R_APPROX), n))
+    ring_q = np.vstack(ring_q)
+
+    # landmark targets not already placed (brows, nose, jaw line, outer lips)
+    lm_vertex = {}
+    up_idx = {}
+    for side, (ids, _) in eye_rings.items():
+        up_idx[side] = ids
+    k1, k2 = EYE_SEG // 3, 2 * EYE_SEG // 3
+    nU = EYE_SEG + 1
+
+    def eye_loop_index(arc, k):  # arc: "up" or "lo", k along inner->outer
+        if arc == "up":
+            return k
+        return nU + (EYE_SEG - 1 - k)  # lower stored outer->inner after the upper arc
+
+    for side, (inner, up_i, up_o, outer, lo_o, lo_i) in (
+            (-1.0, (39, 38, 37, 36, 41, 40)), (1.0, (42, 43, 44, 45, 46, 47))):
+        ids = eye_rings[side][0]
+        lm_vertex[inner] = ids[0]
+        lm_vertex[outer] = ids[EYE_SEG]
+        lm_vertex[up_i] = ids[eye_loop_index("up", k1)]
+        lm_vertex[up_o] = ids[eye_loop_index("up", k2)]
+        lm_vertex[lo_i] = ids[eye_loop_index("lo", k1)]
+        lm_vertex[lo_o] = ids[eye_loop_index("lo", k2)]
+    # mouth: corners and inner lips are slit vertices
+    def slit_at(x, upper):
+        j = int(round((x + MOUTH_HALF) / (2 * MOUTH_HALF) * MOUTH_SEG))
+        if j in (0, MOUTH_SEG) or upper:
+            return slit_ids[j]
+        return slit_ids[MOUTH_SEG + (MOUTH_SEG - j)]
+
+    for k, xx, upper in ((48, -MOUTH_HALF, True), (54, MOUTH_HALF, True), (60, -MOUTH_HALF, True),
+                         (64, MOUTH_HALF, True), (61, -12.0, True), (62, 0.0, True), (63, 12.0, True),
+                         (65, 12.0, False), (66, 0.0, False), (67, -12.0, False)):
+        lm_vertex[k] = slit_at(xx, upper)
+    # outer lip landmarks: border vertices at the right x
+    xb_list = list(np.round(xb, 6))
+    base_u = n_fixed - 2 * len(xb)
+    for k, xx, upper in ((49, -15.0, True), (50, -6.0, True), (51, 0.0, True), (52, 6.0, True),
+                         (53, 15.0, True), (55, 15.0, False), (56, 6.0, False), (57, 0.0, False),
+                         (58, -6.0, False), (59, -15.0, False)):
+        j = int(np.argmin(np.abs(np.array(xb_list) - xx)))
+        lm_vertex[k] = base_u + j + (0 if upper else len(xb))
+    # the rest: free landmark points (projected radially onto the surface)
+    free = [k for k in range(68) if k not in lm_vertex]
+    fq = q_from_point(np.array([targets[k] for k in free]))
+    fids = add_points(fq)
+    for k, i in zip(free, fids):
+        lm_vertex[k] = i
+
+    special_q = np.array(pts_q)
+    # background rings over the whole sphere
+    bg = [np.zeros((1, 2))]
+    rho = 0.0
+    while True:
+        h = _spacing_mm(np.array([rho]))[0] / R_APPROX
+        rho += 0.87 * h
+        if rho > np.pi - 0.05:
+            break
+        n = max(6, int(round(2 * np.pi * np.sin(rho) / h)))
+        a = np.linspace(0, 2 * np.pi, n, endpoint=False) + 0.5 * (len(bg) % 2) * 2 * np.pi / n
+        bg.append(np.column_stack([rho * np.cos(a), rho * np.sin(a)]))
+    last_rho = rho - 0.87 * h
+    n_last = len(bg[-1])
+    bg = np.vstack(bg)
+    loose = np.vstack([ring_q, bg])
+    # drop loose points too close to special points, to other loose points, or inside holes
+    hloc = _spacing_mm(np.linalg.norm(loose, axis=1)) / R_APPROX
+    dsp = np.sqrt(((loose[:, None, :] - special_q[None, :, :]) ** 2).sum(-1)).min(axis=1)
+    keep = dsp > 0.45 * np.minimum(hloc, 2.0 / R_APPROX)
+    for ids in holes:
+        poly = special_q[ids]
+        keep &= ~_inside(loose, poly)
+    loose = loose[keep]
+    # greedy thinning among loose points (rings first: they are finer)
+    kept = []
+    grid = {}
+    cell = 0.6 / R_APPROX
+    for i, p in enumerate(loose):
+        hh = 0.5 * min(_spacing_mm(np.array([np.hypot(*p)]))[0], 3.0) / R_APPROX
+        cx, cy = int(np.floor(p[0] / cell)), int(np.floor(p[1] / cell))
+        rng = int(np.ceil(hh / cell))
+        ok = True
+        for gx in range(cx - rng, cx + rng + 1):
+            for gy in range(cy - rng, cy + rng + 1):
+                for j in grid.get((gx, gy), ()):
+                    if np.hypot(*(loose[j] - p)) < hh:
+                        ok = False
+                        break
+                if not ok:
+                    break
+            if not ok:
+                break
+        if ok:
+            kept.append(i)
+            grid.setdefault((cx, cy), []).append(i)
+    loose = loose[kept]
+    all_q = np.vstack([special_q, loose])
+    n_special = len(special_q)
+
+    # outer boundary: the last background ring (it is convex, so the hull is that ring)
+    res = delaunay_2d_cdt([Vector(p) for p in all_q], edges, holes, 0, 1e-9, True)
+    out_verts, _, out_faces, orig_verts, _, _ = res
+    if len(out_verts) != len(all_q):
+        raise RuntimeError(f"CDT merged or added vertices ({len(out_verts)} vs {len(all_q)})")
+    new_to_old = np.array([ov[0] for ov in orig_verts])
+    faces = np.array([[new_to_old[i] for i in f] for f in out_faces], dtype=np.int64)
+    # remove triangles inside the holes
+    cent = all_q[faces].mean(axis=1)
+    inside = np.zeros(len(faces), bool)
+    for ids in holes:
+        inside |= _inside(cent, all_q[ids])
+    faces = faces[~inside]
+    # orientation: CCW in the parameter plane = outward normals (x right, y up, viewed from +z)
+    a, b, c = all_q[faces[:, 0]], all_q[faces[:, 1]], all_q[faces[:, 2]]
+    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    faces[cross < 0] = faces[cross < 0][:, ::-1]
+    # 3-D positions
+    P = surface_points(all_q, contours)
+    for i, p in exact.items():
+        P[i] = p
+    # close the back: a fan from the antipode to the last ring
+    rho_all = np.linalg.norm(all_q, axis=1)
+    last = np.nonzero(np.abs(rho_all - last_rho) < 1e-9)[0]
+    last = last[np.argsort(np.arctan2(all_q[last, 1], all_q[last, 0]))]
+    if len(last) != n_last:
+        raise RuntimeError("back ring incomplete")
+    back = len(P)
+    d_back = np.array([[0.0, 0.0, -1.0]])
+    P = np.vstack([P, C + _face_radius(d_back)[:, None] * d_back])
+    fan = np.array([[back, last[(i + 1) % n_last], last[i]] for i in range(n_last)])
+    faces = np.vstack([faces, fan])
+    # the outward test for the fan: the back vertex is behind, so CW in q == outward there
+    lm68 = np.array([lm_vertex[k] for k in range(68)], dtype=np.int64)
+    masks = _feature_masks(P)
+    return {"verts": P, "faces": faces, "lm68_idx": lm68, "contours": contours,
+            "n_special": n_special, "masks": masks}
+
+
+def _inside(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd point-in-polygon for (n, 2) points and an (m, 2) closed polygon."""
+    x, y = pts[:, 0][:, None], pts[:, 1][:, None]
+    x1, y1 = poly[:, 0][None], poly[:, 1][None]
+    x2, y2 = np.roll(poly[:, 0], -1)[None], np.roll(poly[:, 1], -1)[None]
+    cond = (y1 > y) != (y2 > y)
+    xint = x1 + (y - y1) * (x2 - x1) / np.where(y2 == y1, 1e-30, y2 - y1)
+    return (np.sum(cond & (x < xint), axis=1) % 2) == 1
+
+
+def _feature_masks(P: np.ndarray) -> dict:
+    """Per-vertex colour masks in [0, 1]: lips, brows, nostrils, blush."""
+    X, Y, Z = P[:, 0], P[:, 1], P[:, 2]
+    y_ui, y_li, y_uo, y_lo = _lip_profiles(X)
+    inside_x = np.abs(X) < MOUTH_HALF + 0.5
+    e = 0.35
+    lip = inside_x * smoothstep((y_uo + e - Y) / (2 * e)) * smoothstep((Y - (y_lo - e)) / (2 * e))
+    lip *= (Z > 5.0)
+    # brows: a band along the brow arch, thicker medially
+    brow = np.zeros(len(P))
+    bx = np.array([12.5, 21.0, 30.5, 40.0, 48.0])
+    by = np.array([15.0, 18.0, 19.0, 17.5, 13.5])
+    for sgn in (1.0, -1.0):
+        xs = X * sgn
+        yc = np.interp(xs, bx, by) + 0.5
+        half = np.interp(xs, bx, [4.2, 3.6, 3.0, 2.4, 1.4])
+        lat = smoothstep((xs - 10.0) / 4.0) * smoothstep((51.0 - xs) / 4.0)
+        brow = np.maximum(brow, lat * smoothstep((half - np.abs(Y - yc)) / 1.2))
+    brow *= Z > 0.0
+    nostril = np.zeros(len(P))
+    for sgn in (1.0, -1.0):
+        nostril = np.maximum(nostril, np.exp(-(((X - 6.5 * sgn) / 2.6) ** 2 + ((Y + 44.2) / 1.4) ** 2)))
+    nostril *= Z > 15.0
+    blush = np.exp(-(((np.abs(X) - 40.0) / 14.0) ** 2 + ((Y + 28.0) / 12.0) ** 2)) * (Z > -20)
+    return {"lip": lip, "brow": brow, "nostril": nostril, "blush": blush}
+
+
+# --------------------------------------------------------------------------- extra objects
+
+
+def _mesh_object(name, verts_mm, faces, collection, smooth=True):
+    import bpy
+
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(local_m_from_head_mm(verts_mm).tolist(), [], [list(map(int, f)) for f in faces])
+    me.update()
+    if smooth:
+        me.shade_smooth()
+    ob = bpy.data.objects.new(name, me)
+    collection.objects.link(ob)
+    return ob
+
+
+def _uv_sphere(centre, radii, n_u=32, n_v=16, axis_forward=True):
+    """Sphere vertices/faces (head mm), pole along +z (towards the camera) when axis_forward."""
+    verts = []
+    for i in range(1, n_v):
+        th = np.pi * i / n_v
+        for j in range(n_u):
+            ph = 2 * np.pi * j / n_u
+            verts.append([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)])
+    verts = np.array([[0, 0, 1.0]] + verts + [[0, 0, -1.0]])
+    faces = []
+    for j in range(n_u):
+        faces.append([0, 1 + j, 1 + (j + 1) % n_u])
+    for i in range(n_v - 2):
+        for j in range(n_u):
+            a = 1 + i * n_u + j
+            b = 1 + i * n_u + (j + 1) % n_u
+            faces.append([a, a + n_u, b + n_u, b])
+    last = len(verts) - 1
+    base = 1 + (n_v - 2) * n_u
+    for j in range(n_u):
+        faces.append([base + j, last, base + (j + 1) % n_u])
+    return np.asarray(centre) + verts * np.asarray(radii), faces
+
+
+def _teeth_arch(y_top, height, z_front, half_w, depth, n=24):
+    """A horseshoe slab of teeth (head mm) following the dental arch (parabola)."""
+    verts, faces = [], []
+    t = np.linspace(-1, 1, n + 1)
+    for th in (0.0, 2.2):  # outer surface and a slightly inner one (thickness)
+        for yy in (y_top, y_top - height):
+            for tt in t:
+                x = half_w * tt
+                zf = z_front - depth * tt**2 - th
+                verts.append([x * (1 - th / half_w), yy, zf])
+    m = n + 1
+    def v(layer, row, k):
+        return (layer * 2 + row) * m + k
+    for k in range(n):
+        faces.append([v(0, 0, k), v(0, 1, k), v(0, 1, k + 1), v(0, 0, k + 1)])  # front
+        faces.append([v(1, 0, k + 1), v(1, 1, k + 1), v(1, 1, k), v(1, 0, k)])  # back
+        faces.append([v(1, 0, k), v(0, 0, k), v(0, 0, k + 1), v(1, 0, k + 1)])  # top
+        faces.append([v(0, 1, k), v(1, 1, k), v(1, 1, k + 1), v(0, 1, k + 1)])  # bottom
+    return np.array(verts), faces
+
+
+# --------------------------------------------------------------------------- build_face
+
+
+def build_face(name: str = "face", collection=None) -> FaceRig:
+    """Add the built-in rigged face to ``bpy.context.scene`` and return its FaceRig."""
+    import bpy
+
+    coll = collection or bpy.context.scene.collection
+    data = build_neutral_mesh()
+    P, F = data["verts"], data["faces"]
+    skin = _mesh_object(f"{name}_skin", P, F, coll)
+    me = skin.data
+    rest = me.attributes.new("rest_mm", "FLOAT_VECTOR", "POINT")
+    rest.data.foreach_set("vector", P.astype(np.float32).ravel())
+    for k, m in data["masks"].items():
+        at = me.attributes.new(f"mask_{k}", "FLOAT", "POINT")
+        at.data.foreach_set("value", m.astype(np.float32))
+    me.materials.append(fmat.skin_material(f"{name}_skin"))
+
+    contours = data["contours"]
+    extra = []
+    # eyeballs (parented to the root, rigid with the head)
+    eyes = []
+    for side, tag in ((1.0, "L"), (-1.0, "R")):
+        v, f = _uv_sphere((0.0, 0.0, 0.0), (EYE_R, EYE_R, EYE_R), 40, 20)
+        ob = _mesh_object(f"{name}_eye.{tag}", v, f, coll)  # origin at the eyeball centre
+        ob.location = local_m_from_head_mm(np.array([[side * EYE_X, 0.0, 0.0]]))[0].tolist()
+        ob.data.materials.append(fmat.eye_material(f"{name}_eye", iris_radius_m=0.0058,
+                                                   pupil_radius_m=0.0022))
+        eyes.append(ob)
+    extra += eyes
+    # teeth: upper fixed, lower on the jaw
+    tv, tf = _teeth_arch(MOUTH_Y + 7.5, 8.5, 17.5, 23.0, 20.0)
+    upper = _mesh_object(f"{name}_teeth_upper", tv, tf, coll, smooth=False)
+    tv2, tf2 = _teeth_arch(MOUTH_Y - 0.8, 8.0, 16.0, 21.0, 19.0)
+    lower = _mesh_object(f"{name}_teeth_lower", tv2, tf2, coll, smooth=False)
+    tm = fmat.teeth_material(f"{name}_teeth")
+    upper.data.materials.append(tm)
+    lower.data.materials.append(tm)
+    # mouth cavity: a dark bag behind the lips
+    cv_, cf = _uv_sphere((0.0, MOUTH_Y - 4.0, -8.0), (27.0, 20.0, 26.0), 24, 12)
+    cavity = _mesh_object(f"{name}_mouth", cv_, cf, coll)
+    cavity.data.materials.append(fmat.mouth_material(f"{name}_mouth"))
+    extra += [upper, lower, cavity]
+
+    lm68_mm = P[data["lm68_idx"]]
+    anchors = compute_anchors(
+        lm68_mm, eye_centres={"L": np.array([EYE_X, 0, 0.0]), "R": np.array([-EYE_X, 0, 0.0])},
+        eye_radius=EYE_R, margin_radius=MARGIN_R,
+        lid_contours={"L": {"upper": contours[1.0][0], "lower": contours[1.0][1]},
+                      "R": {"upper": contours[-1.0][0], "lower": contours[-1.0][1]}})
+    rig = rig_face(name, skin, P, anchors, ibug68_to_42(data["lm68_idx"]), extra, coll)
+    for ob in [*eyes, upper, cavity]:
+        ob.parent = rig.root
+    lower.parent = rig.root
+    lower.parent_type = "BONE"
+    lower.parent_bone = "jaw"
+    # bone parenting puts the child at the bone's tail; compensate so it stays put at rest
+    bone = rig.root.data.bones["jaw"]
+    lower.matrix_parent_inverse = (rig.root.matrix_world @ bone.matrix_local.copy()
+                                   @ _translation(bone.length)).inverted()
+    rig.lm68_vertex_indices = data["lm68_idx"]
+    rig.eye_objects = eyes
+    rig.eye_radius_mm = EYE_R
+    rig.margin_radius_mm = MARGIN_R
+    bpy.context.view_layer.update()
+    return rig
+
+
+def _translation(length):
+    from mathutils import Matrix
+
+    return Matrix.Translation((0.0, length, 0.0))

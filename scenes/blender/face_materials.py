@@ -1,0 +1,246 @@
+"""Procedural Cycles materials for the face: skin (with lips, brows, nostrils), eyes, teeth.
+
+The skin's texture is driven by the point attribute ``rest_mm`` (the undeformed vertex
+position in head-frame mm), not by object coordinates, so the pattern sticks to the skin
+while the rig deforms it: what a point tracker follows is a material point. Colour
+masks are point attributes too (``mask_lip``, ``mask_brow``, ``mask_nostril``,
+``mask_blush``). Multi-scale noise and Voronoi give blotches, freckles and pores in the
+albedo itself (bump alone would vanish under flat light), so Lucas-Kanade has texture
+to lock onto everywhere on the face.
+"""
+
+from __future__ import annotations
+
+
+def _nodes(mat):
+    mat.use_nodes = True
+    nt = mat.node_tree
+    for n in list(nt.nodes):
+        nt.nodes.remove(n)
+    return nt, nt.nodes, nt.links
+
+
+def _attr(nodes, name, kind="GEOMETRY"):
+    a = nodes.new("ShaderNodeAttribute")
+    a.attribute_type = kind
+    a.attribute_name = name
+    return a
+
+
+def _mix(nodes, links, fac, a, b, blend="MIX"):
+    """Colour mix node: returns its output socket."""
+    m = nodes.new("ShaderNodeMix")
+    m.data_type = "RGBA"
+    m.blend_type = blend
+    if isinstance(fac, float):
+        m.inputs["Factor"].default_value = fac
+    else:
+        links.new(fac, m.inputs["Factor"])
+    for sock, val in ((m.inputs[6], a), (m.inputs[7], b)):
+        if isinstance(val, tuple):
+            sock.default_value = val
+        else:
+            links.new(val, sock)
+    return m.outputs[2]
+
+
+def _math(nodes, links, op, a, b=None, clamp=False):
+    m = nodes.new("ShaderNodeMath")
+    m.operation = op
+    m.use_clamp = clamp
+    for sock, val in ((m.inputs[0], a), (m.inputs[1], b)):
+        if val is None:
+            continue
+        if isinstance(val, (int, float)):
+            sock.default_value = float(val)
+        else:
+            links.new(val, sock)
+    return m.outputs[0]
+
+
+def _noise(nodes, links, vec, scale, detail=4.0, rough=0.55, kind="fac"):
+    n = nodes.new("ShaderNodeTexNoise")
+    n.inputs["Scale"].default_value = scale
+    n.inputs["Detail"].default_value = detail
+    n.inputs["Roughness"].default_value = rough
+    links.new(vec, n.inputs["Vector"])
+    return n.outputs["Fac"] if kind == "fac" else n.outputs["Color"]
+
+
+def _ramp(nodes, links, fac, stops):
+    r = nodes.new("ShaderNodeValToRGB")
+    el = r.color_ramp.elements
+    el[0].position, el[0].color = stops[0]
+    el[1].position, el[1].color = stops[-1]
+    for pos, col in stops[1:-1]:
+        e = el.new(pos)
+        e.color = col
+    links.new(fac, r.inputs["Fac"])
+    return r.outputs["Color"]
+
+
+def skin_material(name: str = "face_skin", tone=(0.80, 0.58, 0.47)):
+    """Skin + lips + brows + nostrils, all on one mesh via point-attribute masks."""
+    import bpy
+
+    mat = bpy.data.materials.new(name)
+    nt, nodes, links = _nodes(mat)
+    out = nodes.new("ShaderNodeOutputMaterial")
+    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
+    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    rest = _attr(nodes, "rest_mm").outputs["Vector"]
+
+    # skin albedo: large blotches, mid mottling, fine freckles and pores (scales are 1/mm)
+    big = _noise(nodes, links, rest, 0.045, 3.0, 0.5)
+    mid = _noise(nodes, links, rest, 0.22, 4.0, 0.6)
+    fine = _noise(nodes, links, rest, 1.1, 2.0, 0.5)
+    vor = nodes.new("ShaderNodeTexVoronoi")
+    vor.inputs["Scale"].default_value = 0.55
+    links.new(rest, vor.inputs["Vector"])
+    spots = _math(nodes, links, "LESS_THAN", vor.outputs["Distance"], 0.16)
+    r, g, b = tone
+    base = _ramp(nodes, links, big, [(0.3, (r * 0.88, g * 0.84, b * 0.86, 1)),
+                                     (0.7, (r * 1.05, g * 1.02, b * 1.0, 1))])
+    mottled = _mix(nodes, links, _math(nodes, links, "MULTIPLY", mid, 0.55), base,
+                   (r * 0.78, g * 0.62, b * 0.56, 1.0), "MULTIPLY")
+    speck = _mix(nodes, links, _math(nodes, links, "MULTIPLY", fine, 0.35), mottled,
+                 (r * 0.9, g * 0.8, b * 0.78, 1.0), "MULTIPLY")
+    freckled = _mix(nodes, links, _math(nodes, links, "MULTIPLY", spots, 0.45), speck,
+                    (r * 0.55, g * 0.38, b * 0.30, 1.0))
+    blush = _attr(nodes, "mask_blush").outputs["Fac"]
+    skin_col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", blush, 0.18), freckled,
+                    (0.85, 0.42, 0.40, 1.0))
+    # lips
+    lipm = _attr(nodes, "mask_lip").outputs["Fac"]
+    lip_n = _noise(nodes, links, rest, 0.9, 3.0, 0.6)
+    lip_col = _ramp(nodes, links, lip_n, [(0.3, (0.55, 0.22, 0.22, 1)), (0.7, (0.72, 0.34, 0.33, 1))])
+    col = _mix(nodes, links, lipm, skin_col, lip_col)
+    # brows: streaky hair along x
+    browm = _attr(nodes, "mask_brow").outputs["Fac"]
+    mapn = nodes.new("ShaderNodeMapping")
+    mapn.inputs["Scale"].default_value = (0.25, 2.2, 1.0)
+    links.new(rest, mapn.inputs["Vector"])
+    hair = _noise(nodes, links, mapn.outputs["Vector"], 2.0, 2.0, 0.6)
+    hairc = _ramp(nodes, links, hair, [(0.35, (0.06, 0.035, 0.02, 1)), (0.65, (0.22, 0.14, 0.08, 1))])
+    browf = _math(nodes, links, "MULTIPLY", browm, 0.95, clamp=True)
+    col = _mix(nodes, links, browf, col, hairc)
+    nost = _attr(nodes, "mask_nostril").outputs["Fac"]
+    col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", nost, 0.9, clamp=True), col,
+               (0.12, 0.05, 0.04, 1.0))
+    links.new(col, bsdf.inputs["Base Color"])
+    # roughness: lips glossier, brows matte
+    rough = _math(nodes, links, "ADD", 0.52, _math(nodes, links, "MULTIPLY", lipm, -0.2))
+    links.new(_math(nodes, links, "ADD", rough, _math(nodes, links, "MULTIPLY", browm, 0.3)),
+              bsdf.inputs["Roughness"])
+    # pores as bump
+    pores = nodes.new("ShaderNodeTexVoronoi")
+    pores.inputs["Scale"].default_value = 2.5
+    links.new(rest, pores.inputs["Vector"])
+    bump = nodes.new("ShaderNodeBump")
+    bump.inputs["Strength"].default_value = 0.25
+    bump.inputs["Distance"].default_value = 0.0003
+    links.new(pores.outputs["Distance"], bump.inputs["Height"])
+    links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
+    if "Specular IOR Level" in bsdf.inputs:
+        bsdf.inputs["Specular IOR Level"].default_value = 0.35
+    return mat
+
+
+def eye_material(name: str = "face_eye", iris_radius_m=0.0058, pupil_radius_m=0.0022,
+                 iris=(0.22, 0.36, 0.48)):
+    """Sclera / iris / pupil by distance from the eyeball's forward axis (object -Y)."""
+    import bpy
+
+    if name in bpy.data.materials:
+        return bpy.data.materials[name]
+    mat = bpy.data.materials.new(name)
+    nt, nodes, links = _nodes(mat)
+    out = nodes.new("ShaderNodeOutputMaterial")
+    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
+    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    tc = nodes.new("ShaderNodeTexCoord")
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(tc.outputs["Object"], sep.inputs["Vector"])
+    # the eyeball mesh is built around its centre with its pole towards -Y (the face's front)
+    rx = _math(nodes, links, "MULTIPLY", sep.outputs["X"], sep.outputs["X"])
+    rz = _math(nodes, links, "MULTIPLY", sep.outputs["Z"], sep.outputs["Z"])
+    rad = _math(nodes, links, "SQRT", _math(nodes, links, "ADD", rx, rz))
+    front = _math(nodes, links, "LESS_THAN", sep.outputs["Y"], 0.0)
+    # local coordinates are relative to the object origin: the eye objects keep their origin at
+    # the head frame origin, so subtract the eye centre x via the mesh's own bounds
+    in_iris = _math(nodes, links, "MULTIPLY", _math(nodes, links, "LESS_THAN", rad, iris_radius_m), front)
+    in_pupil = _math(nodes, links, "MULTIPLY", _math(nodes, links, "LESS_THAN", rad, pupil_radius_m), front)
+    veins = _noise(nodes, links, tc.outputs["Object"], 900.0, 3.0, 0.6)
+    sclera = _ramp(nodes, links, veins, [(0.45, (0.86, 0.84, 0.80, 1)), (0.75, (0.80, 0.62, 0.60, 1))])
+    stripes = nodes.new("ShaderNodeTexWave")
+    stripes.wave_type = "RINGS"
+    stripes.inputs["Scale"].default_value = 2500.0
+    stripes.inputs["Distortion"].default_value = 3.0
+    links.new(tc.outputs["Object"], stripes.inputs["Vector"])
+    ir, ig, ib = iris
+    iris_col = _ramp(nodes, links, stripes.outputs["Fac"],
+                     [(0.2, (ir * 0.5, ig * 0.5, ib * 0.5, 1)), (0.8, (ir * 1.3, ig * 1.2, ib * 1.1, 1))])
+    limbal = _math(nodes, links, "MULTIPLY", _math(nodes, links, "GREATER_THAN", rad, iris_radius_m * 0.85),
+                   in_iris)
+    iris_col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", limbal, 0.6), iris_col, (0.03, 0.03, 0.04, 1))
+    col = _mix(nodes, links, in_iris, sclera, iris_col)
+    col = _mix(nodes, links, in_pupil, col, (0.01, 0.01, 0.012, 1.0))
+    links.new(col, bsdf.inputs["Base Color"])
+    bsdf.inputs["Roughness"].default_value = 0.08
+    if "Coat Weight" in bsdf.inputs:
+        bsdf.inputs["Coat Weight"].default_value = 0.5
+    return mat
+
+
+def teeth_material(name: str = "face_teeth"):
+    import bpy
+
+    mat = bpy.data.materials.new(name)
+    nt, nodes, links = _nodes(mat)
+    out = nodes.new("ShaderNodeOutputMaterial")
+    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
+    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    tc = nodes.new("ShaderNodeTexCoord")
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(tc.outputs["Object"], sep.inputs["Vector"])
+    wave = nodes.new("ShaderNodeTexWave")
+    wave.wave_type = "BANDS"
+    wave.bands_direction = "X"
+    wave.inputs["Scale"].default_value = 14.0
+    links.new(tc.outputs["Object"], wave.inputs["Vector"])
+    col = _ramp(nodes, links, wave.outputs["Fac"], [(0.0, (0.45, 0.40, 0.33, 1)), (0.12, (0.88, 0.85, 0.76, 1)),
+                                                    (1.0, (0.90, 0.87, 0.78, 1))])
+    links.new(col, bsdf.inputs["Base Color"])
+    bsdf.inputs["Roughness"].default_value = 0.3
+    return mat
+
+
+def mouth_material(name: str = "face_mouth"):
+    import bpy
+
+    mat = bpy.data.materials.new(name)
+    nt, nodes, links = _nodes(mat)
+    out = nodes.new("ShaderNodeOutputMaterial")
+    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
+    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    bsdf.inputs["Base Color"].default_value = (0.16, 0.04, 0.04, 1.0)
+    bsdf.inputs["Roughness"].default_value = 0.6
+    return mat
+
+
+def image_material(name: str, image):
+    """Image-textured material on the mesh's active UV map (bring-your-own-face)."""
+    import bpy
+
+    mat = bpy.data.materials.new(name)
+    nt, nodes, links = _nodes(mat)
+    out = nodes.new("ShaderNodeOutputMaterial")
+    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
+    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    uv = nodes.new("ShaderNodeUVMap")
+    links.new(uv.outputs["UV"], tex.inputs["Vector"])
+    links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    bsdf.inputs["Roughness"].default_value = 0.5
+    return mat
