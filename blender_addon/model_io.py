@@ -142,20 +142,24 @@ def _neutral(arrays: dict, meta: dict) -> np.ndarray | None:
 def _from_table(path: str, arrays: dict, meta: dict) -> ManifoldSource:
     name = os.path.basename(path)
     exprs = _expressions(arrays, meta)
-    tables: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    tables: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
     for e in exprs:
-        kL, kT = f"synthesis_L_{e}", f"synthesis_table_{e}"
+        kL, kT, kH = f"synthesis_L_{e}", f"synthesis_table_{e}", f"synthesis_H_{e}"
         if kL not in arrays or kT not in arrays:
             continue
         L = np.asarray(arrays[kL], dtype=float).reshape(-1)
         T = np.asarray(arrays[kT], dtype=float)
+        H = np.asarray(arrays[kH], dtype=float) if kH in arrays else None
         if T.ndim != 2 or T.shape != (L.size, 3 * N_LM) or L.size < 2:
             raise ModelFileError(f"{name}: {kT} has shape {T.shape}, expected ({L.size}, {3 * N_LM})")
-        if not (np.all(np.isfinite(L)) and np.all(np.isfinite(T)) and np.all(np.diff(L) > 0)):
-            raise ModelFileError(f"{name}: {kL} must be finite and increasing, {kT} finite")
-        tables[e] = (L, T)
+        if H is not None and H.shape != T.shape:
+            raise ModelFileError(f"{name}: {kH} has shape {H.shape}, expected {T.shape}")
+        if not (np.all(np.isfinite(L)) and np.all(np.isfinite(T)) and np.all(np.diff(L) > 0)
+                and (H is None or np.all(np.isfinite(H)))):
+            raise ModelFileError(f"{name}: {kL} must be finite and increasing, {kT} / {kH} finite")
+        tables[e] = (L, T, H)
     if not tables:
-        if any(k.startswith(("manifold_", "train_", "X_")) for k in arrays) or exprs:
+        if any(k.startswith(("manifold_", "train_", "X_", "curve_")) for k in arrays) or exprs:
             raise ModelFileError(
                 f"{name} is an expression model without a synthesis table, and facemanifold is not "
                 "importable here (stock Blender). Re-save the model with facemanifold so that it "
@@ -164,17 +168,14 @@ def _from_table(path: str, arrays: dict, meta: dict) -> ManifoldSource:
         raise ModelFileError(f"{name} is not a facemanifold expression model (no synthesis tables)")
 
     def synth(e: str, Lq: float) -> np.ndarray:
-        L, T = tables[e]
-        Lq = float(np.clip(Lq, L[0], L[-1]))
-        j = int(np.clip(np.searchsorted(L, Lq, side="right") - 1, 0, L.size - 2))
-        w = (Lq - L[j]) / (L[j + 1] - L[j])
-        return (1.0 - w) * T[j] + w * T[j + 1]
+        return table_eval(*tables[e], Lq)
 
     L_max = {e: float(arrays[f"L_max_{e}"]) if f"L_max_{e}" in arrays else float(tables[e][0][-1])
              for e in tables}
     src = ManifoldSource(path=path, backend="table", expressions=tuple(tables), L_max=L_max,
                          neutral_shape=_neutral(arrays, meta), _synth=synth)
-    src.table_L = {e: tables[e][0] for e in tables}  # knots the table already has
+    # a linear table's own knots make the baked blend exact; a Hermite table is curved between
+    src.table_L = {e: tables[e][0] for e in tables if tables[e][2] is None}
     return src
 
 
@@ -212,6 +213,20 @@ def _model_L_max(model, e: str) -> float:
             if np.isfinite(v) and v > 0:
                 return v
     raise ModelFileError(f"the model gives no L_max for {e!r} (needed to scale the slider)")
+
+
+def table_eval(L: np.ndarray, T: np.ndarray, H: np.ndarray | None, Lq: float) -> np.ndarray:
+    """f_TV(Lq) from an Algorithm-1 table: linear, or cubic Hermite where the unit tangents
+    H = dX/dL (L is arc length) are given (as ``ExpressionManifold``'s ``Curve.evaluate``)."""
+    Lq = float(np.clip(Lq, L[0], L[-1]))
+    j = int(np.clip(np.searchsorted(L, Lq, side="right") - 1, 0, L.size - 2))
+    h = L[j + 1] - L[j]
+    t = (Lq - L[j]) / h
+    if H is None:
+        return (1.0 - t) * T[j] + t * T[j + 1]
+    t2, t3 = t * t, t * t * t
+    return ((2 * t3 - 3 * t2 + 1) * T[j] + (t3 - 2 * t2 + t) * h * H[j]
+            + (-2 * t3 + 3 * t2) * T[j + 1] + (t3 - t2) * h * H[j + 1])
 
 
 # --------------------------------------------------------------------------- knots

@@ -60,7 +60,12 @@ class FACEMANIFOLD_OT_add_face(bpy.types.Operator):
                 src = get_model(st.model_path)
             except model_io.ModelFileError as exc:
                 self.report({"WARNING"}, f"face added without the model: {exc}")
-        rig = face_builder().build_face()
+        try:
+            builder = face_builder()
+        except ModuleNotFoundError as exc:
+            self.report({"ERROR"}, f"the built-in face is not part of this build ({exc.name} missing)")
+            return {"CANCELLED"}
+        rig = builder.build_face()
         skin, root = rig.skin, rig.root
         skin[bake.LM_PROP] = [int(i) for i in np.asarray(rig.landmark_vertex_indices).reshape(-1)]
         root[bake.ROOT_PROP] = True

@@ -1,7 +1,10 @@
 """The add-on's scene settings: ``scene.facemanifold`` (one PropertyGroup).
 
-No update callbacks: the sliders act on the mesh through drivers (see ``bake``), so
-they work the same when typed, dragged, keyframed, played back or ``frame_set``.
+The sliders act on the mesh through drivers (see ``bake``): keyframed, played back or
+``frame_set``, no Python runs. Their only update callback tags the scene for the
+depsgraph when a slider is typed, dragged or set from Python (a direct assignment to a
+PropertyGroup property does not re-evaluate drivers that read it otherwise; animation
+does not need the tag and does not call it).
 """
 
 import bpy
@@ -19,8 +22,13 @@ def label(e: str) -> str:
 
 EXPRESSION_ITEMS = [(e, label(e), f"The {label(e).lower()} manifold") for e in EXPRESSIONS]
 
+def _tag_scene(self, context):
+    self.id_data.update_tag()
+
+
 _annotations = {
     e: FloatProperty(
+        update=_tag_scene,
         name=label(e), min=0.0, max=1.0, default=0.0, subtype="FACTOR",
         description=f"Activation of {label(e).lower()}: manifold coordinate L / L_max",
     )

@@ -1,0 +1,576 @@
+"""The Blender add-on (blender_addon/): install, sliders -> mesh through the baked
+manifolds, keyframes under frame_set, track import, errors, clean unregister.
+
+The fake model is the permanent synthetic fixture (``facemanifold.manifold.synthetic``:
+curved 1-D manifolds, X = deformation(e, L / L_max)) written in the model file's
+synthesis-table format, so Algorithm 1's output at every L is known in closed form.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.blender
+
+REPO = Path(__file__).resolve().parents[1]
+L_MAX = 20.0  # raw manifold coordinate of the fake model's apex (the slider's 1.0)
+TOL_MM = 0.1
+
+
+# --------------------------------------------------------------------------- fixtures (no bpy)
+def face_geometry(step: float = 2.5):
+    """A face-like height field (head frame mm) with eye holes and a mouth slit, whose 42
+    landmark vertices sit exactly at the synthetic neutral landmarks.
+
+    -> (P (n, 3) mm, quads (m, 4), landmark vertex indices (42,))
+    """
+    from facemanifold.manifold.synthetic import neutral_face
+
+    L = neutral_face()
+    xs = np.arange(-80, 80 + 1e-9, step)
+    ys = np.arange(-110, 60 + 1e-9, step)
+    X, Y = np.meshgrid(xs, ys)
+    Z = 30 * np.exp(-(X**2 / 60**2 + (Y + 20) ** 2 / 90**2)) - 15
+    P = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    nx = len(xs)
+    quads = []
+    for j in range(len(ys) - 1):
+        for i in range(nx - 1):
+            q = [j * nx + i, j * nx + i + 1, (j + 1) * nx + i + 1, (j + 1) * nx + i]
+            c = P[q].mean(0)
+            if min(((c[0] - ex) / 11.5) ** 2 + ((c[1] - 0.5) / 3.0) ** 2 for ex in (-32, 32)) < 1:
+                continue  # eye opening
+            if abs(c[1] + 62) < 1.5 and abs(c[0]) < 24:
+                continue  # mouth slit
+            quads.append(q)
+    quads = np.array(quads)
+    used = np.unique(quads)
+    remap = -np.ones(len(P), int)
+    remap[used] = np.arange(len(used))
+    P, quads = P[used], remap[quads]
+    idx: list[int] = []
+    for p in L:
+        d = np.linalg.norm(P[:, :2] - p[:2], axis=1)
+        d[idx] = np.inf
+        k = int(np.argmin(d))
+        idx.append(k)
+        P[k] = p
+    return P, quads, np.array(idx)
+
+
+def write_fake_model(path: Path, *, n_rows: int = 201, hermite: bool = False) -> Path:
+    """NPZ in the add-on's table format: synthesis_L_<e> (K,), synthesis_table_<e> (K, 126)."""
+    from facemanifold.landmarks import EXPRESSIONS
+    from facemanifold.manifold.synthetic import deformation, neutral_face
+
+    arrays = {"expressions": np.array(EXPRESSIONS), "neutral_shape": neutral_face()}
+    L = np.linspace(0.0, L_MAX, n_rows)
+    for e in EXPRESSIONS:
+        arrays[f"synthesis_L_{e}"] = L
+        arrays[f"synthesis_table_{e}"] = deformation(e, L / L_MAX)
+        if hermite:
+            h = 1e-4
+            dX = (deformation(e, np.clip(L / L_MAX + h, 0, 1.0001)) - deformation(e, np.clip(L / L_MAX - h, 0, None)))
+            arrays[f"synthesis_H_{e}"] = dX / (2 * h * L_MAX)
+    np.savez(path, **arrays)
+    return path
+
+
+def truth(e: str, s: float) -> np.ndarray:
+    """Algorithm 1 of the fake model at slider s: (42, 3) mm displacement from neutral."""
+    from facemanifold.manifold.synthetic import deformation
+
+    return deformation(e, float(s)).reshape(42, 3)
+
+
+# --------------------------------------------------------------------------- Blender helpers
+def make_face(name: str = "ImportedFace", *, vertex_groups: bool = False):
+    """The test face as a Blender mesh (local metres: X = x/1000, Y = -z/1000, Z = y/1000)."""
+    import bpy
+
+    P, quads, idx = face_geometry()
+    local = np.column_stack([P[:, 0], -P[:, 2], P[:, 1]]) / 1000.0
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(local.tolist(), [], quads.tolist())
+    me.update()
+    ob = bpy.data.objects.new(name, me)
+    bpy.context.scene.collection.objects.link(ob)
+    if vertex_groups:
+        from facemanifold.landmarks import LANDMARK_NAMES
+
+        for n, v in zip(LANDMARK_NAMES, idx):
+            ob.vertex_groups.new(name=f"FM_{n}").add([int(v)], 1.0, "REPLACE")
+    else:
+        ob["facemanifold_landmarks"] = [int(i) for i in idx]
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    ob.select_set(True)
+    bpy.context.view_layer.objects.active = ob
+    return ob, P, idx
+
+
+def head_mm(ob) -> np.ndarray:
+    """Evaluated vertices of ``ob`` in the head frame (mm)."""
+    import bpy
+
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = ob.evaluated_get(dg)
+    me = ev.to_mesh()
+    buf = np.empty(3 * len(me.vertices), np.float32)
+    me.vertices.foreach_get("co", buf)
+    ev.to_mesh_clear()
+    q = buf.reshape(-1, 3).astype(float)
+    return np.column_stack([q[:, 0], q[:, 2], -q[:, 1]]) * 1000.0
+
+
+@pytest.fixture(scope="module")
+def addon(tmp_path_factory):
+    """The add-on registered from the repository (numpy-only table path forced)."""
+    tmp = tmp_path_factory.mktemp("addon")
+    os.environ.setdefault("XDG_CACHE_HOME", str(tmp / "cache"))
+    os.environ.setdefault("BLENDER_USER_RESOURCES", str(tmp / "blender_user"))
+    old = os.environ.get("FACEMANIFOLD_ADDON_BACKEND")
+    os.environ["FACEMANIFOLD_ADDON_BACKEND"] = "table"
+    import bpy  # noqa: F401
+
+    import blender_addon
+
+    blender_addon.register()
+    yield blender_addon
+    blender_addon.unregister()
+    if old is None:
+        os.environ.pop("FACEMANIFOLD_ADDON_BACKEND", None)
+    else:
+        os.environ["FACEMANIFOLD_ADDON_BACKEND"] = old
+
+
+@pytest.fixture
+def scene(addon, tmp_path):
+    import bpy
+
+    bpy.ops.wm.read_homefile(use_empty=True)
+    model = write_fake_model(tmp_path / "model.npz")
+    return bpy.context.scene, model
+
+
+def loaded_face(model):
+    import bpy
+
+    ob, P, idx = make_face()
+    assert bpy.ops.facemanifold.load_model(filepath=str(model)) == {"FINISHED"}
+    return ob, P, idx
+
+
+# --------------------------------------------------------------------------- tests
+def test_slider_moves_landmarks_along_algorithm1(scene):
+    sc, model = scene
+    ob, P, idx = loaded_face(model)
+    keys = ob.data.shape_keys.key_blocks
+    assert len(keys) > 8 * 16
+    worst = 0.0
+    for e in ("surprise", "eyes_close", "joy", "blink_left", "sadness"):
+        knots = np.array(ob.data[f"facemanifold_knots_{e}"])
+        assert knots[0] == 0.0 and knots[-1] == 1.0 and np.all(np.diff(knots) > 0)
+        between = 0.5 * (knots[:-1] + knots[1:])
+        rng = np.random.default_rng(0)
+        for s in np.concatenate([knots[::5], between[::3], rng.uniform(0, 1, 4), [1.0]]):
+            setattr(sc.facemanifold, e, float(s))
+            got = head_mm(ob)[idx] - P[idx]
+            err = np.linalg.norm(got - truth(e, s), axis=1).max()
+            worst = max(worst, err)
+            assert err <= TOL_MM, (e, s, err)
+        setattr(sc.facemanifold, e, 0.0)
+    assert np.abs(head_mm(ob) - P).max() < 1e-3  # all sliders at 0: the rest mesh
+    print(f"landmark match: worst {worst:.4f} mm")
+
+
+def test_expressions_add(scene):
+    sc, model = scene
+    ob, P, idx = loaded_face(model)
+    sc.facemanifold.joy, sc.facemanifold.blink_left = 0.6, 0.3
+    got = head_mm(ob)[idx] - P[idx]
+    want = truth("joy", 0.6) + truth("blink_left", 0.3)
+    assert np.linalg.norm(got - want, axis=1).max() <= TOL_MM
+
+
+def test_deformation_is_smooth_and_local(scene):
+    sc, model = scene
+    ob, P, idx = loaded_face(model)
+    d_far = np.linalg.norm(P[:, None] - P[idx][None], axis=2).min(axis=1)
+    for e in ("surprise", "eyes_close", "joy", "anger", "disgust"):
+        setattr(sc.facemanifold, e, 1.0)
+        d = np.linalg.norm(head_mm(ob) - P, axis=1)
+        lm_max = np.linalg.norm(truth(e, 1.0), axis=1).max()
+        ratio = d[d_far > 10].max() / lm_max
+        assert ratio <= 1.5, (e, ratio)  # no overshoot far from the landmarks
+        assert d.max() <= 1.5 * lm_max
+        assert d[d_far > 70].max() < 1e-3  # compact support: edges stay put (float32 round-off)
+        setattr(sc.facemanifold, e, 0.0)
+        print(f"{e}: far/landmark displacement ratio {ratio:.3f}")
+
+
+def test_parts_stay_coherent(scene):
+    """Closing the eyes moves the upper lid like the upper-lid landmarks; the lower lid
+    follows the lower-lid landmarks, not the upper ones."""
+    from facemanifold.landmarks import IBUG68_INDICES
+
+    sc, model = scene
+    ob, P, idx = loaded_face(model)
+    sc.facemanifold.eyes_close = 1.0
+    d = head_mm(ob) - P
+    D = truth("eyes_close", 1.0)
+    pos = {i: k for k, i in enumerate(IBUG68_INDICES)}
+    for up, lo in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        for lm, other in ((up, lo), (lo, up)):
+            near = np.linalg.norm((P - P[idx[pos[lm]]])[:, :2], axis=1) < 3.0  # image plane
+            near[idx] = False
+            assert near.any()
+            dv = d[near].mean(axis=0)
+            assert np.linalg.norm(dv - D[pos[lm]]) < 0.5 * np.linalg.norm(dv - D[pos[other]]), (lm, dv)
+
+
+def test_keyframes_deform_under_frame_set_without_handlers(scene):
+    import bpy
+
+    sc, model = scene
+    ob, P, idx = loaded_face(model)
+    for h in ("frame_change_pre", "frame_change_post", "depsgraph_update_pre", "depsgraph_update_post"):
+        assert not [f for f in getattr(bpy.app.handlers, h) if "facemanifold" in getattr(f, "__module__", "")]
+    saved = {h: list(getattr(bpy.app.handlers, h)) for h in ("frame_change_pre", "frame_change_post")}
+    for h in saved:
+        getattr(bpy.app.handlers, h).clear()  # nothing Python may run during playback
+    try:
+        for f, v in ((1, 0.0), (21, 1.0)):
+            sc.facemanifold.surprise = v
+            sc.keyframe_insert(data_path="facemanifold.surprise", frame=f)
+        fc = sc.animation_data.action
+        assert fc is not None
+        for kb in ob.data.shape_keys.key_blocks[1:]:
+            drv = ob.data.shape_keys.animation_data.drivers.find(f'key_blocks["{kb.name}"].value').driver
+            assert drv.is_simple_expression and drv.is_valid
+        for f in (1, 7, 11, 16, 21):
+            sc.frame_set(f)
+            s = sc.facemanifold.surprise
+            got = head_mm(ob)[idx] - P[idx]
+            assert np.linalg.norm(got - truth("surprise", s), axis=1).max() <= TOL_MM, (f, s)
+        sc.frame_set(11)
+        assert 0.2 < sc.facemanifold.surprise < 0.8
+    finally:
+        for h, fs in saved.items():
+            getattr(bpy.app.handlers, h).extend(fs)
+
+
+def test_synthesize_keys_neutral_apex_neutral(scene):
+    sc, model = scene
+    import bpy
+
+    ob, P, idx = loaded_face(model)
+    sc.frame_set(10)
+    assert bpy.ops.facemanifold.synthesize(expression="blink_left", frames=21) == {"FINISHED"}
+    for f, s in ((10, 0.0), (20, 1.0), (30, 0.0)):
+        sc.frame_set(f)
+        assert sc.facemanifold.blink_left == pytest.approx(s, abs=1e-6)
+        got = head_mm(ob)[idx] - P[idx]
+        assert np.linalg.norm(got - truth("blink_left", s), axis=1).max() <= TOL_MM
+    vals = []
+    for f in range(10, 31):
+        sc.frame_set(f)
+        vals.append(sc.facemanifold.blink_left)
+    assert np.all(np.diff(vals[:11]) >= -1e-6) and np.all(np.diff(vals[10:]) <= 1e-6)
+
+
+def write_track(path: Path, poses, L, success):
+    from facemanifold.landmarks import EXPRESSIONS
+
+    cols = ["frame", "timestamp", "success", "confidence", "pose_Tx", "pose_Ty", "pose_Tz",
+            "pose_Rx", "pose_Ry", "pose_Rz", "yaw", "pitch", "roll"]
+    cols += [f"x_{i}" for i in range(42)] + [f"y_{i}" for i in range(42)]
+    cols += [f"{c}_{i}" for c in "XYZ" for i in range(42)]
+    cols += [f"p_{e}" for e in EXPRESSIONS] + [f"L_{e}" for e in EXPRESSIONS]
+    lines = [",".join(cols)]
+    for f, (pose, lv, ok) in enumerate(zip(poses, L, success)):
+        row = [f, f / 25.0, int(ok), 0.9, *pose, 0, 0, 0] + [0] * (84 + 126) + [0.125] * 8 + list(lv)
+        lines.append(",".join(str(v) for v in row))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_import_track_keys_pose_and_activations(scene, tmp_path):
+    import bpy
+    from mathutils import Matrix
+
+    from facemanifold.geometry import euler_to_rotation, rodrigues, rotation_to_rodrigues
+    from facemanifold.landmarks import EXPRESSIONS
+    from scenes.blender.conventions import camera_extrinsics
+
+    sc, model = scene
+    ob, P, idx = loaded_face(model)
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    sc.collection.objects.link(cam)
+    sc.camera = cam
+    cam.matrix_world = Matrix(((1, 0, 0, 0.05), (0, 0, -1, -0.7), (0, 1, 0, 0.02), (0, 0, 0, 1)))
+    rng = np.random.default_rng(1)
+    n = 6
+    poses, Ls = [], []
+    for _ in range(n):
+        R = euler_to_rotation(*rng.uniform(-20, 20, 3))
+        poses.append([*rng.uniform(-30, 30, 2), rng.uniform(550, 750), *rotation_to_rodrigues(R)])
+        Ls.append(rng.uniform(-0.2, 1.2, 8))
+    success = [True, True, False, True, True, True]
+    track = write_track(tmp_path / "track.csv", poses, Ls, success)
+    bpy.context.view_layer.objects.active = ob
+    assert bpy.ops.facemanifold.import_track(filepath=str(track), first_frame=1) == {"FINISHED"}
+    R_c, t_c = camera_extrinsics(np.array(cam.matrix_world))
+    for k in (0, 1, 3, 5):
+        sc.frame_set(k + 1)
+        Lk = np.clip(Ls[k], 0, 1)
+        for j, e in enumerate(EXPRESSIONS):
+            assert getattr(sc.facemanifold, e) == pytest.approx(Lk[j], abs=1e-6)
+        dg = bpy.context.evaluated_depsgraph_get()
+        ev = ob.evaluated_get(dg)
+        me = ev.to_mesh()
+        Mw = np.array(ev.matrix_world)
+        co = np.array([me.vertices[int(i)].co for i in idx])
+        ev.to_mesh_clear()
+        world_mm = (co @ Mw[:3, :3].T + Mw[:3, 3]) * 1000.0
+        got_cam = world_mm @ R_c.T + t_c
+        shape = P[idx] + sum(truth(e, Lk[j]) for j, e in enumerate(EXPRESSIONS))
+        want_cam = shape @ rodrigues(poses[k][3:]).T + np.array(poses[k][:3])
+        assert np.abs(got_cam - want_cam).max() < 0.2, k  # float32 vertices at ~0.7 m
+    # the failed frame 2 carries no key of its own: the pose there is interpolated
+    fcs = [fc for fc in _all_fcurves(ob) if fc.data_path == "location"]
+    assert fcs and sorted(kp.co[0] for kp in fcs[0].keyframe_points) == [1, 2, 4, 5, 6]
+
+
+def _all_fcurves(idb):
+    act = idb.animation_data.action
+    return [fc for layer in act.layers for strip in layer.strips for cb in strip.channelbags for fc in cb.fcurves]
+
+
+def _snapshot():
+    import bpy
+
+    sc = bpy.context.scene
+    return {
+        "objects": sorted(o.name for o in bpy.data.objects),
+        "meshes": sorted(m.name for m in bpy.data.meshes),
+        "keys": sorted(kb.name for k in bpy.data.shape_keys for kb in k.key_blocks),
+        "model_path": sc.facemanifold.model_path,
+        "sliders": [getattr(sc.facemanifold, e) for e in ("surprise", "joy")],
+        "action": sc.animation_data.action.name if sc.animation_data and sc.animation_data.action else None,
+        "verts": [tuple(round(c, 7) for c in m.vertices[0].co) for m in bpy.data.meshes if len(m.vertices)],
+        "props": {o.name: sorted(o.keys()) for o in bpy.data.objects},
+    }
+
+
+class _Stub:
+    """Stands in for an operator instance: records reports, carries the properties."""
+
+    def __init__(self, **props):
+        self.__dict__.update(props)
+        self.reports = []
+
+    def report(self, kind, msg):
+        self.reports.append((set(kind), msg))
+
+
+def _run(op_cls, context, **props):
+    stub = _Stub(**props)
+    return op_cls.execute(stub, context), stub.reports
+
+
+def test_errors_cancel_with_a_message_and_change_nothing(scene, tmp_path):
+    import bpy
+
+    from blender_addon import operators as ops
+
+    sc, model = scene
+    ctx = bpy.context
+    text = tmp_path / "notes.npz"
+    text.write_text("hello")
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, weights=np.ones(3))
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, expressions=np.array([{"a": 1}], dtype=object))
+    track = tmp_path / "notatrack.csv"
+    track.write_text("a,b\n1,2\n")
+
+    # 1. no active object
+    before = _snapshot()
+    res, rep = _run(ops.FACEMANIFOLD_OT_load_model, ctx, filepath=str(model))
+    assert res == {"CANCELLED"} and rep and "ERROR" in rep[0][0] and "no active object" in rep[0][1]
+    with pytest.raises(RuntimeError, match="no active object"):
+        bpy.ops.facemanifold.load_model(filepath=str(model))
+    res, rep = _run(ops.FACEMANIFOLD_OT_synthesize, ctx, expression="joy", frames=11, apex=1.0)
+    assert res == {"CANCELLED"} and "no active object" in rep[0][1]
+    assert _snapshot() == before
+
+    # 2. a mesh without landmarks
+    bpy.ops.mesh.primitive_cube_add()
+    before = _snapshot()
+    for op, props in ((ops.FACEMANIFOLD_OT_load_model, {"filepath": str(model)}),
+                      (ops.FACEMANIFOLD_OT_import_track, {"filepath": str(track), "first_frame": 1,
+                                                          "pose": False, "expressions": True}),
+                      (ops.FACEMANIFOLD_OT_synthesize, {"expression": "joy", "frames": 11, "apex": 1.0})):
+        res, rep = _run(op, ctx, **props)
+        assert res == {"CANCELLED"} and "carries no face landmarks" in rep[0][1], op
+    assert _snapshot() == before
+
+    # 3. wrong files on a real face (a baked one: its keys must survive)
+    ob, P, idx = loaded_face(model)
+    sc.facemanifold.joy = 0.5
+    before = _snapshot()
+    for bad, msg in ((text, "not an expression model"), (foreign, "not a facemanifold expression model"),
+                     (pickled, "cannot read"), (tmp_path / "missing.npz", "no such file")):
+        res, rep = _run(ops.FACEMANIFOLD_OT_load_model, ctx, filepath=str(bad))
+        assert res == {"CANCELLED"} and msg in rep[0][1], (bad, rep)
+        with pytest.raises(RuntimeError):
+            bpy.ops.facemanifold.load_model(filepath=str(bad))
+    res, rep = _run(ops.FACEMANIFOLD_OT_import_track, ctx, filepath=str(track), first_frame=1,
+                    pose=False, expressions=True)
+    assert res == {"CANCELLED"} and "not a facemanifold track.csv" in rep[0][1]
+    res, rep = _run(ops.FACEMANIFOLD_OT_import_track, ctx, filepath=str(track), first_frame=1,
+                    pose=True, expressions=True)
+    assert res == {"CANCELLED"} and "no camera" in rep[0][1]
+    assert _snapshot() == before
+    got = head_mm(ob)[idx] - P[idx]
+    assert np.linalg.norm(got - truth("joy", 0.5), axis=1).max() <= TOL_MM  # still driven
+
+
+def test_vertex_group_landmarks_and_rebake(scene):
+    import bpy
+
+    sc, model = scene
+    ob, P, idx = make_face("VGFace", vertex_groups=True)
+    assert bpy.ops.facemanifold.load_model(filepath=str(model)) == {"FINISHED"}
+    n_keys = len(ob.data.shape_keys.key_blocks)
+    assert bpy.ops.facemanifold.load_model(filepath=str(model)) == {"FINISHED"}  # re-bake replaces
+    assert len(ob.data.shape_keys.key_blocks) == n_keys
+    sc.facemanifold.anger = 0.7
+    got = head_mm(ob)[idx] - P[idx]
+    assert np.linalg.norm(got - truth("anger", 0.7), axis=1).max() <= TOL_MM
+
+
+def test_hermite_table_and_numpy_reader(tmp_path, addon):
+    """The numpy reader evaluates a cubic-Hermite table as ExpressionManifold's Curve does;
+    the bake's knots keep the piecewise-linear blend within tolerance of it."""
+    from blender_addon import model_io
+    from facemanifold.manifold.expression_manifold import Curve
+
+    path = write_fake_model(tmp_path / "h.npz", n_rows=9, hermite=True)
+    src = model_io.load_model(path, prefer="table")
+    with np.load(path) as z:
+        for e in ("surprise", "joy"):
+            curve = Curve(z[f"synthesis_L_{e}"], z[f"synthesis_table_{e}"], z[f"synthesis_H_{e}"])
+            for s in np.linspace(0.0, 1.0, 13):
+                want = curve.evaluate(np.array([[s * L_MAX]]))[0, 0].reshape(42, 3)
+                assert np.abs(src.displacement(e, s) - want).max() < 1e-9
+                if e == "joy":  # smooth (a^1, a^2): Hermite is close to the truth
+                    assert np.abs(src.displacement(e, s) - truth(e, s)).max() < 0.05
+        knots, D = model_io.bake_knots(src, e)
+        for s in 0.5 * (knots[:-1] + knots[1:]):
+            w = model_io.hat_weights(knots, s)
+            assert np.linalg.norm(np.tensordot(w, D, 1) - src.displacement(e, s), axis=1).max() <= 0.05
+
+
+def test_panel_draws_with_a_stub_layout(scene):
+    import bpy
+
+    from blender_addon.panel import VIEW3D_PT_facemanifold
+
+    calls = []
+
+    class Layout:
+        def __getattr__(self, name):
+            def f(*a, **k):
+                calls.append((name, a, k))
+                return self if name in ("column", "box", "row") else type("Op", (), {})()
+            return f
+
+    stub = type("P", (), {"layout": Layout()})()
+    VIEW3D_PT_facemanifold.draw(stub, bpy.context)
+    props = [a[1] for n, a, k in calls if n == "prop"]
+    assert {"surprise", "blink_right", "synth_expression"} <= set(props)
+    ops = {a[0] for n, a, k in calls if n == "operator"}
+    assert ops == {"facemanifold.add_face", "facemanifold.load_model", "facemanifold.synthesize",
+                   "facemanifold.import_track"}
+
+
+# --------------------------------------------------------------------------- installed zip
+CHILD = r"""
+import json, os, sys
+sys.path.insert(0, os.environ["FM_TESTS"])
+import numpy as np
+import bpy, addon_utils
+out = {}
+handlers = {h: len(getattr(bpy.app.handlers, h)) for h in dir(bpy.app.handlers) if not h.startswith("_") and isinstance(getattr(bpy.app.handlers, h), list)}
+res = bpy.ops.extensions.package_install_files(filepath=os.environ["FM_ZIP"], repo="user_default", enable_on_install=True)
+out["install"] = sorted(res)
+mod = "bl_ext.user_default.facemanifold"
+out["enabled"] = mod in {m for m in bpy.context.preferences.addons.keys()}
+out["scene_prop"] = hasattr(bpy.types.Scene, "facemanifold")
+out["vendored"] = sys.modules[mod + "._compat"].HAVE_VENDOR
+import test_addon as T
+bpy.ops.wm.read_homefile(use_empty=True)
+sc = bpy.context.scene
+ran = {}
+if os.environ.get("FM_HAVE_FACE") == "1":
+    ran["add_face"] = sorted(bpy.ops.facemanifold.add_face())
+ob, P, idx = T.make_face()
+ran["load_model"] = sorted(bpy.ops.facemanifold.load_model(filepath=os.environ["FM_MODEL"]))
+out["backend"] = sys.modules[mod + ".operators"].MODELS[os.environ["FM_MODEL"]].backend
+sc.facemanifold.surprise = 0.5
+got = T.head_mm(ob)[idx] - P[idx]
+out["err_mm"] = float(np.linalg.norm(got - T.truth("surprise", 0.5), axis=1).max())
+sc.frame_set(1)
+ran["synthesize"] = sorted(bpy.ops.facemanifold.synthesize(expression="joy", frames=11))
+cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam")); sc.collection.objects.link(cam); sc.camera = cam
+bpy.context.view_layer.objects.active = ob
+ran["import_track"] = sorted(bpy.ops.facemanifold.import_track(filepath=os.environ["FM_TRACK"]))
+out["ran"] = ran
+bpy.ops.preferences.addon_disable(module=mod)
+out["after_disable"] = {
+    "scene_prop": hasattr(bpy.types.Scene, "facemanifold"),
+    "classes": [c for c in ("FACEMANIFOLD_PG_settings", "FACEMANIFOLD_OT_add_face", "FACEMANIFOLD_OT_load_model",
+                             "FACEMANIFOLD_OT_synthesize", "FACEMANIFOLD_OT_import_track", "VIEW3D_PT_facemanifold")
+                if hasattr(bpy.types, c)],
+    "ops": [o for o in dir(bpy.ops.facemanifold)],
+    "handlers": {h: len(getattr(bpy.app.handlers, h)) for h in handlers if len(getattr(bpy.app.handlers, h)) != handlers[h]},
+    "enabled": mod in bpy.context.preferences.addons.keys(),
+}
+print("RESULT " + json.dumps(out))
+"""
+
+
+def test_built_zip_installs_enables_runs_and_unregisters_cleanly(blender_env):
+    from facemanifold.addon import build_addon_zip
+
+    tmp = blender_env
+    z = build_addon_zip(tmp / "dist")
+    model = write_fake_model(tmp / "model.npz")
+    track = write_track(tmp / "track.csv", [[0, 0, 650, np.pi, 0, 0]] * 3, [np.full(8, 0.3)] * 3, [1, 1, 1])
+    have_face = (REPO / "scenes" / "blender" / "face_builder.py").is_file()
+    env = dict(os.environ, FM_TESTS=str(REPO / "tests"), FM_ZIP=str(z), FM_MODEL=str(model),
+               FM_TRACK=str(track), FM_HAVE_FACE="1" if have_face else "0",
+               FACEMANIFOLD_ADDON_BACKEND="table", PYTHONPATH=str(REPO))
+    proc = subprocess.run([sys.executable, "-c", textwrap.dedent(CHILD)], env=env, cwd=tmp,
+                          capture_output=True, text=True, timeout=240)
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    assert proc.returncode == 0 and line, proc.stdout[-3000:] + proc.stderr[-3000:]
+    out = json.loads(line[0][7:])
+    assert out["install"] == ["FINISHED"] and out["enabled"] and out["scene_prop"] and out["vendored"]
+    assert out["backend"] == "table"
+    assert out["err_mm"] <= TOL_MM
+    assert out["ran"] and all(v == ["FINISHED"] for v in out["ran"].values()), out["ran"]
+    assert {"load_model", "synthesize", "import_track"} <= set(out["ran"])
+    assert have_face == ("add_face" in out["ran"])
+    assert out["after_disable"] == {"scene_prop": False, "classes": [], "ops": [], "handlers": {}, "enabled": False}
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
