@@ -26,7 +26,7 @@ import numpy as np
 import trimesh
 
 from facemanifold.errors import FileFormatError, InputError
-from facemanifold.geometry import backproject_rays, check_points
+from facemanifold.geometry import check_points
 
 
 def load_face_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
@@ -69,7 +69,7 @@ class FaceSurface:
         model and the mesh do not belong together and :class:`InputError` is raised.
     """
 
-    def __init__(self, mesh: trimesh.Trimesh, neutral_shape: np.ndarray, *, radius: float = 20.0,
+    def __init__(self, mesh: trimesh.Trimesh, neutral_shape: np.ndarray, *, radius: float = 15.0,
                  max_offset: float = 3.0):
         S0 = check_points(neutral_shape, 3, "neutral_shape")
         self.mesh = mesh
@@ -140,7 +140,12 @@ class FaceSurface:
         ref = self.neutral_shape if reference is None else check_points(reference, 3, "reference")
         R = np.asarray(R, float)
         t = np.asarray(t, float).ravel()
-        d_cam = backproject_rays(pixels, K)
+        K = np.asarray(K, float)
+        # rays through the pixels (K upper triangular with K[2] = [0, 0, 1])
+        yc = (pixels[:, 1] - K[1, 2]) / K[1, 1]
+        xc = (pixels[:, 0] - K[0, 2] - K[0, 1] * yc) / K[0, 0]
+        d_cam = np.column_stack([xc, yc, np.ones(n)])
+        d_cam /= np.sqrt(np.sum(d_cam**2, axis=1, keepdims=True))
         o = -R.T @ t  # camera centre in the head frame
         d = d_cam @ R  # = (R^T d_cam^T)^T
         s = self._patch_hits(o, d)

@@ -177,8 +177,16 @@ class LandmarkDetectors:
         p, r = self.patch_size, self.train_radius
         feats: list[list[list[np.ndarray]]] = [[[] for _ in range(n)] for _ in range(self.n_views)]
         targets: list[list[list[np.ndarray]]] = [[[] for _ in range(n)] for _ in range(self.n_views)]
+        # offsets: the whole trained window, plus a sparse ring of far negatives (for the
+        # wide searches of initialisation)
+        rf = int(round(2.5 * r))
         oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
-        dist2 = (ox**2 + oy**2).ravel()
+        ring = rng.integers(-rf, rf + 1, size=(6 * (2 * r + 1), 2))
+        ring = ring[np.max(np.abs(ring), axis=1) > r]
+        ox = np.concatenate([ox.ravel(), ring[:, 0]])
+        oy = np.concatenate([oy.ravel(), ring[:, 1]])
+        far_x, far_y = ox + rf, oy + rf
+        dist2 = (ox**2 + oy**2).astype(float)
         for f in range(F):
             gray = to_gray(images[f])
             # jitter the warp a little: the tracker's warp is never exact
@@ -195,9 +203,12 @@ class LandmarkDetectors:
             for i in range(n):
                 if not vis[f, i]:
                     continue
-                side = p + 2 * r
+                side = p + 2 * rf
                 region = cv2.getRectSubPix(canon, (side, side), (float(cpos[i, 0]), float(cpos[i, 1])))
-                X = normalised_windows(region, p).reshape(-1, p * p)
+                win = np.lib.stride_tricks.sliding_window_view(region, (p, p))
+                X = win[far_y, far_x].reshape(-1, p * p).astype(np.float64)
+                X = X - X.mean(axis=1, keepdims=True)
+                X /= np.linalg.norm(X, axis=1, keepdims=True) + 1e-6
                 if self.method == "linear":
                     y = np.exp(-0.5 * dist2 / self.sigma**2)
                     keep = (dist2 <= 4) | (rng.random(len(dist2)) < 0.35)

@@ -87,12 +87,11 @@ def project_with_jacobian(P: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.nda
     uv = uvw[:, :2] / z[:, None]
     # d(uv)/d(Xc) = (K[:2] - uv K[2]) / w
     dU = (K[None, :2, :] - uv[:, :, None] * K[None, 2:3, :]) / z[:, None, None]  # (n,2,3)
-    # d(Xc)/d(omega) = -[RP]_x
-    skew = np.zeros((len(P), 3, 3))
-    skew[:, 0, 1], skew[:, 0, 2] = -RP[:, 2], RP[:, 1]
-    skew[:, 1, 0], skew[:, 1, 2] = RP[:, 2], -RP[:, 0]
-    skew[:, 2, 0], skew[:, 2, 1] = -RP[:, 1], RP[:, 0]
-    J = np.concatenate([dU @ (-skew), dU], axis=2)
+    # d(Xc)/d(omega) = -[RP]_x, and a^T (-[q]_x) = (q x a)^T
+    J = np.empty((len(P), 2, 6))
+    J[:, 0, :3] = np.cross(RP, dU[:, 0])
+    J[:, 1, :3] = np.cross(RP, dU[:, 1])
+    J[:, :, 3:] = dU
     return uv, J, Xc[:, 2]
 
 
@@ -181,28 +180,19 @@ def estimate_pose(
     else:
         R, t = np.asarray(R0, float).copy(), np.asarray(t0, float).ravel().copy()
 
-    def evaluate(R, t, robust_loss, scale):
-        uv, J, z = project_with_jacobian(P, R, t, K)
-        res = uv - p
-        rn = np.linalg.norm(res, axis=1)
-        if np.any(z <= 1e-6):
-            return None
-        w = w0 * robust_weights(rn, scale, robust_loss)
-        return res, rn, J, w
-
-    uv, _, z = project_with_jacobian(P, R, t, K)
+    uv, J, z = project_with_jacobian(P, R, t, K)
     if np.any(z <= 0):
         raise InputError("initial pose puts points behind the camera")
-    rn = np.linalg.norm(uv - p, axis=1)
-    scale = max(1.4826 * _weighted_median(rn, w0), min_scale)
+    rn = np.sqrt(np.sum((uv - p) ** 2, axis=1))
     lam = 1e-3
     converged = False
-    n_huber = max_iter // 3 if loss == "tukey" else max_iter
+    n_huber = 3 if loss == "tukey" else max_iter
     it = 0
+    scale = max(1.4826 * _weighted_median(rn, w0), min_scale)
     for it in range(1, max_iter + 1):
         cur_loss = "huber" if (loss == "tukey" and it <= n_huber) else loss
-        ev = evaluate(R, t, cur_loss, scale)
-        res, rn, J, w = ev
+        res = uv - p
+        w = w0 * robust_weights(rn, scale, cur_loss)
         if np.count_nonzero(w > 0) < 4:
             w = w0 * robust_weights(rn, scale, "huber")
         cost = float(np.sum(w * rn**2))
@@ -211,32 +201,29 @@ def estimate_pose(
         H = Jf.T @ (Jf * wf[:, None])
         g = Jf.T @ (wf * res.ravel())
         step_ok = False
-        for _ in range(10):
-            A = H + lam * np.diag(np.maximum(np.diag(H), 1e-9))
+        delta = np.zeros(6)
+        dH = np.maximum(np.diag(H), 1e-9)
+        for _ in range(8):
             try:
-                delta = -np.linalg.solve(A, g)
+                delta = -np.linalg.solve(H + lam * np.diag(dH), g)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
             R_new = rodrigues(delta[:3]) @ R
             t_new = t + delta[3:]
-            uv_n, _, z_n = project_with_jacobian(P, R_new, t_new, K)
+            uv_n, J_n, z_n = project_with_jacobian(P, R_new, t_new, K)
             if np.all(z_n > 1e-6):
-                rn_n = np.linalg.norm(uv_n - p, axis=1)
+                rn_n = np.sqrt(np.sum((uv_n - p) ** 2, axis=1))
                 cost_n = float(np.sum(w * rn_n**2))  # same weights: the IRLS subproblem
                 if cost_n <= cost:
-                    R, t = R_new, t_new
+                    R, t, uv, J, rn = R_new, t_new, uv_n, J_n, rn_n
                     lam = max(lam / 10, 1e-9)
                     step_ok = True
                     break
             lam *= 10
-        # re-estimate the robust scale from the current residuals
-        uv, _, _ = project_with_jacobian(P, R, t, K)
-        rn = np.linalg.norm(uv - p, axis=1)
         scale = max(1.4826 * _weighted_median(rn, w0), min_scale)
-        small = (not step_ok) or (np.linalg.norm(delta[:3]) < tol and
-                                  np.linalg.norm(delta[3:]) < tol * 1e3)
-        if small and (loss != "tukey" or it > n_huber):
+        small = (not step_ok) or (np.abs(delta[:3]).max() < tol and np.abs(delta[3:]).max() < tol * 1e3)
+        if small and it > n_huber:
             converged = True
             break
     # orthonormalise

@@ -1,0 +1,270 @@
+"""The tracking loop of the paper's Algorithm 3.
+
+Per frame::
+
+    theta   <- rigid head tracker (LK-propagated landmarks + robust eq. 10)
+    u~      <- Lucas-Kanade positions (FB-checked), reprojections where LK failed
+    repeat
+        u^      <- landmark detectors searched around u~
+        X~      <- back-project u^ onto the neutral mesh posed by theta, minus S0
+        X^, P(c|X~, L), L <- prior.infer(X~)          (Algorithm 2, eqs. 9 and 11)
+        theta   <- eq. 10 with P_i = S0 + X^ and p_i = u^ (robust LM, visibility weights)
+        u~      <- projection of S0 + X^ under theta
+    until the landmarks move less than ``converge_px``
+
+Loss of track: when few detections agree with the fitted shape (``agreement`` below
+``min_agreement``) or the face leaves the image, the frame is flagged (success = 0) and
+the next frame re-initialises from pixels (:mod:`facemanifold.tracking.initialise`).
+
+References
+----------
+Liao & Medioni, CVPR 2008, section 4, eqs. 10-11, Algorithm 3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from facemanifold.errors import InputError
+from facemanifold.geometry import project_head, rotation_to_euler, rotation_to_rodrigues
+from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.tracking.backproject import FaceSurface
+from facemanifold.tracking.detectors import LandmarkDetectors
+from facemanifold.tracking.initialise import agreement, initialise
+from facemanifold.tracking.optical_flow import to_gray, track_points
+from facemanifold.tracking.pose import estimate_pose, visibility_weights
+
+
+@runtime_checkable
+class Prior(Protocol):
+    """What the tracker needs from an expression model (``ExpressionModel``, SPCA, none)."""
+
+    def infer(self, X_tilde: np.ndarray):  # -> object with X_hat, posterior, L, L_scaled
+        ...
+
+
+@dataclass
+class Inference:
+    """X_hat (126,); posterior (8,); L (8,); L_scaled (8,)."""
+
+    X_hat: np.ndarray
+    posterior: np.ndarray
+    L: np.ndarray
+    L_scaled: np.ndarray
+
+
+class NoPrior:
+    """The 'no prior' baseline: ``X_hat = X_tilde``; posteriors and L are NaN."""
+
+    expressions: tuple[str, ...] = EXPRESSIONS
+
+    def infer(self, X_tilde: np.ndarray) -> Inference:
+        X = np.asarray(X_tilde, dtype=float).ravel().copy()
+        nan = np.full(len(self.expressions), np.nan)
+        return Inference(X_hat=X, posterior=nan, L=nan.copy(), L_scaled=nan.copy())
+
+
+@dataclass
+class TrackerConfig:
+    """Tuning of :class:`Tracker` (pixels unless noted)."""
+
+    fb_threshold: float = 1.0
+    lk_win: int = 21
+    lk_levels: int = 3
+    max_iter: int = 3
+    converge_px: float = 0.1
+    search_radius: int | None = None  # canonical px; default: the detectors' train radius
+    prior_sigma: float | None = 4.0
+    min_agreement: float = 0.5
+    agreement_px: float = 3.0
+    min_visible: int = 10
+    loss: str = "tukey"
+    min_scale_px: float = 0.7
+    pose_iter: int = 10
+
+
+@dataclass
+class FrameResult:
+    """One frame's output. Poses map head to camera (mm, radians/degrees)."""
+
+    index: int
+    success: bool
+    confidence: float
+    R: np.ndarray = field(default_factory=lambda: np.full((3, 3), np.nan))
+    t: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    landmarks_2d: np.ndarray = field(default_factory=lambda: np.full((42, 2), np.nan))
+    landmarks_3d_camera: np.ndarray = field(default_factory=lambda: np.full((42, 3), np.nan))
+    shape_head: np.ndarray = field(default_factory=lambda: np.full((42, 3), np.nan))
+    posterior: np.ndarray = field(default_factory=lambda: np.full(8, np.nan))
+    L: np.ndarray = field(default_factory=lambda: np.full(8, np.nan))
+    L_scaled: np.ndarray = field(default_factory=lambda: np.full(8, np.nan))
+    visible: np.ndarray = field(default_factory=lambda: np.zeros(42, bool))
+    n_iter: int = 0
+    mode: str = "lost"  # 'init', 'track' or 'lost'
+
+    @property
+    def rvec(self) -> np.ndarray:
+        return rotation_to_rodrigues(self.R) if self.success else np.full(3, np.nan)
+
+    @property
+    def euler_deg(self) -> np.ndarray:
+        return rotation_to_euler(self.R) if self.success else np.full(3, np.nan)
+
+
+class Tracker:
+    """Algorithm 3 over a frame stream.
+
+    Parameters
+    ----------
+    detectors : LandmarkDetectors
+        Fitted detectors (same landmark count as the surface).
+    surface : FaceSurface
+        Neutral face mesh with ``S0`` (the model's neutral shape).
+    K : (3, 3) float
+        Camera intrinsics.
+    prior : Prior, optional
+        Expression model with ``infer``; default :class:`NoPrior`.
+    config : TrackerConfig, optional
+    """
+
+    def __init__(self, detectors: LandmarkDetectors, surface: FaceSurface, K: np.ndarray,
+                 prior: Prior | None = None, *, config: TrackerConfig | None = None):
+        self.detectors = detectors
+        self.surface = surface
+        self.K = np.asarray(K, dtype=float)
+        if self.K.shape != (3, 3):
+            raise InputError(f"K must be (3, 3), got {self.K.shape}")
+        self.prior = prior if prior is not None else NoPrior()
+        if not callable(getattr(self.prior, "infer", None)):
+            raise InputError("prior must have an infer(X_tilde) method")
+        if detectors.n_landmarks != surface.n_landmarks:
+            raise InputError(f"detectors have {detectors.n_landmarks} landmarks, the model "
+                             f"{surface.n_landmarks}")
+        self.config = config or TrackerConfig()
+        self.n_expr = len(getattr(self.prior, "expressions", EXPRESSIONS))
+        self.reset()
+
+    def reset(self) -> None:
+        self._tracking = False
+        self._prev_gray: np.ndarray | None = None
+        self._u = None
+        self._S = None
+        self._R = None
+        self._t = None
+        self._last_pose = None
+        self._index = 0
+        self.timings: dict[str, float] = {}
+
+    # ------------------------------------------------------------------
+    def step(self, frame: np.ndarray) -> FrameResult:
+        """Track one BGR (h, w, 3) or gray (h, w) uint8 frame."""
+        import time
+
+        cfg = self.config
+        S0 = self.surface.neutral_shape
+        n = len(S0)
+        frame = np.asarray(frame)
+        gray = to_gray(frame)
+        H, W = gray.shape
+        idx = self._index
+        self._index += 1
+        tic = time.perf_counter()
+        mode = "track"
+        if self._tracking and self._prev_gray is not None and self._prev_gray.shape == gray.shape:
+            R, t, S = self._R, self._t, self._S
+            vis_prev = visibility_weights(self.surface.normals, S, R, t) > 0
+            flow = track_points(self._prev_gray, gray, self._u, win_size=cfg.lk_win,
+                                max_level=cfg.lk_levels, fb_threshold=cfg.fb_threshold)
+            ok = flow.ok & vis_prev
+            self._add_time("lk", time.perf_counter() - tic)
+            tic = time.perf_counter()
+            if ok.sum() >= 6:
+                try:
+                    pose = estimate_pose(S, flow.points, self.K, R0=R, t0=t,
+                                         weights=ok.astype(float), loss=cfg.loss,
+                                         min_scale=cfg.min_scale_px, max_iter=cfg.pose_iter)
+                    R, t = pose.R, pose.t
+                except InputError:
+                    pass
+            u = project_head(S, R, t, self.K)
+            u[ok] = flow.points[ok]
+            self._add_time("rigid_pose", time.perf_counter() - tic)
+        else:
+            init = initialise(frame, self.detectors, self.surface, self.K,
+                              prior_pose=self._last_pose)
+            self._add_time("initialise", time.perf_counter() - tic)
+            if init is None:
+                self._tracking = False
+                self._prev_gray = gray
+                return FrameResult(index=idx, success=False, confidence=0.0, mode="lost")
+            R, t, u, S = init.R, init.t, init.points, S0.copy()
+            mode = "init"
+        inf = None
+        det = None
+        vis = np.ones(n)
+        n_iter = 0
+        yaw = rotation_to_euler(R)[0]
+        for it in range(1, cfg.max_iter + 1):
+            n_iter = it
+            tic = time.perf_counter()
+            vis = visibility_weights(self.surface.normals, S, R, t)
+            det = self.detectors.detect(gray, u, search_radius=cfg.search_radius, yaw_deg=yaw,
+                                        prior_sigma=cfg.prior_sigma, weights=vis + 1e-3)
+            self._add_time("detect", time.perf_counter() - tic)
+            tic = time.perf_counter()
+            bp = self.surface.backproject(det.points, R, t, self.K, reference=S)
+            X_tilde = bp.points - S0
+            hidden = vis == 0  # an occluded landmark's detection says nothing: keep its shape
+            X_tilde[hidden] = (S - S0)[hidden]
+            self._add_time("backproject", time.perf_counter() - tic)
+            tic = time.perf_counter()
+            inf = self.prior.infer(X_tilde.ravel())
+            X_hat = np.asarray(inf.X_hat, dtype=float).reshape(n, 3)
+            S = S0 + X_hat
+            self._add_time("prior", time.perf_counter() - tic)
+            tic = time.perf_counter()
+            w = vis * np.maximum(det.confidence, 0.05)
+            try:
+                pose = estimate_pose(S, det.points, self.K, R0=R, t0=t, weights=w,
+                                     loss=cfg.loss, min_scale=cfg.min_scale_px, max_iter=cfg.pose_iter)
+                R, t = pose.R, pose.t
+            except InputError:
+                break
+            u_new = project_head(S, R, t, self.K)
+            self._add_time("pose", time.perf_counter() - tic)
+            moved = float(np.max(np.linalg.norm(u_new - u, axis=1)))
+            u = u_new
+            yaw = rotation_to_euler(R)[0]
+            if moved < cfg.converge_px:
+                break
+        vis = visibility_weights(self.surface.normals, S, R, t)
+        score = agreement(det.points, u, vis, cfg.agreement_px) if det is not None else 0.0
+        inside = (u[:, 0] >= 0) & (u[:, 0] <= W - 1) & (u[:, 1] >= 0) & (u[:, 1] <= H - 1)
+        success = (score >= cfg.min_agreement and vis.sum() >= cfg.min_visible
+                   and inside.mean() >= 0.9 and t[2] > 0)
+        conf = float(score * np.sum(det.confidence * vis) / max(vis.sum(), 1.0)) ** 0.5
+        self._prev_gray = gray
+        if success:
+            self._tracking = True
+            self._R, self._t, self._S, self._u = R, t, S, u
+            self._last_pose = (R, t)
+        else:
+            self._tracking = False
+            return FrameResult(index=idx, success=False, confidence=conf, mode="lost")
+        ne = self.n_expr
+        vec = lambda a: np.asarray(a, float).ravel() if a is not None else np.full(ne, np.nan)  # noqa: E731
+        return FrameResult(
+            index=idx, success=True, confidence=conf, R=R, t=t, landmarks_2d=u,
+            landmarks_3d_camera=S @ R.T + t, shape_head=S, posterior=vec(inf.posterior),
+            L=vec(inf.L), L_scaled=vec(inf.L_scaled), visible=vis > 0, n_iter=n_iter, mode=mode,
+        )
+
+    def _add_time(self, stage: str, dt: float) -> None:
+        self.timings[stage] = self.timings.get(stage, 0.0) + dt
+
+    def track(self, frames) -> list[FrameResult]:
+        """Track an iterable of frames; returns one result per frame."""
+        return [self.step(f) for f in frames]
