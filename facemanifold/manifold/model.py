@@ -13,12 +13,15 @@ One ``.npz`` written with ``numpy.savez_compressed`` and read with
 UTF-8 JSON document stored as the uint8 array ``meta_json`` inside the same
 file (one file to copy, and the JSON cannot drift from the arrays). Arrays:
 
-- ``S0`` (42, 3): the neutral shape, head frame mm.
+- ``neutral_shape`` (42, 3): S0, head frame mm.
 - per expression ``e`` (names ``"<e>__<field>"``): ``samples`` (n, 126) training
   deformations (row 0 the neutral), ``dimensions`` (n,), ``tangents`` (n, 126),
-  ``L`` (n,), ``parent`` (n,), ``curve_L`` (K,), ``curve_X`` (K, 126),
-  ``curve_H`` (K, 126), ``mix_weights`` (M,), ``mix_mu`` (M,), ``mix_sd`` (M,),
+  ``L`` (n,), ``parent`` (n,), ``mix_weights`` (M,), ``mix_mu`` (M,), ``mix_sd`` (M,),
   ``mix_var`` (M, 126).
+- the Algorithm-1 table per expression, named for the numpy-only Blender add-on
+  reader (``blender_addon/model_io.py``): ``synthesis_L_<e>`` (K,) increasing L,
+  ``synthesis_table_<e>`` (K, 126) f_TV(L), ``synthesis_H_<e>`` (K, 126) unit
+  tangents dX/dL (cubic Hermite), ``L_max_<e>`` () the training maximum of L.
 
 The JSON holds ``format``, ``version``, ``landmark_names``, ``expressions``,
 per-expression ``sigma``, ``L_max``, ``n_samples``, the frontal ``projection``
@@ -221,6 +224,18 @@ class ExpressionModel:
     def expressions(self) -> tuple[str, ...]:
         return EXPRESSIONS
 
+    @property
+    def neutral_shape(self) -> np.ndarray:
+        """S0 (42, 3), head frame mm."""
+        self._check_fitted()
+        return self.S0_
+
+    @property
+    def L_max(self) -> dict[str, float]:
+        """Training maximum of L per expression (L_scaled = L / L_max)."""
+        self._check_fitted()
+        return {e: float(v) for e, v in zip(EXPRESSIONS, self.L_max_)}
+
     def table1(self) -> dict[str, float]:
         """Share of training samples voted 1-D, per expression (paper Table 1)."""
         self._check_fitted()
@@ -324,17 +339,21 @@ class ExpressionModel:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the model file atomically (format in the module docstring)."""
         self._check_fitted()
-        arrays: dict[str, np.ndarray] = {"S0": self.S0_}
+        arrays: dict[str, np.ndarray] = {"neutral_shape": self.S0_}
         for e in EXPRESSIONS:
             m, mix = self.manifolds_[e], self.mixtures_[e]
             for name, arr in (
                 ("samples", m.samples_), ("dimensions", m.dimensions_.astype(np.int64)),
                 ("tangents", m.tangents_), ("L", m.L_), ("parent", m.parent_.astype(np.int64)),
-                ("curve_L", m.curve_.L[0]), ("curve_X", m.curve_.X[0]),
-                ("curve_H", m.curve_.H[0]), ("mix_weights", mix.weights_),
+                ("mix_weights", mix.weights_),
                 ("mix_mu", mix.mu_), ("mix_sd", mix.sd_), ("mix_var", mix.var_),
             ):
                 arrays[f"{e}__{name}"] = np.asarray(arr)
+            # the Algorithm-1 table under the names the numpy-only add-on reader expects
+            arrays[f"synthesis_L_{e}"] = m.curve_.L[0]
+            arrays[f"synthesis_table_{e}"] = m.curve_.X[0]
+            arrays[f"synthesis_H_{e}"] = m.curve_.H[0]
+            arrays[f"L_max_{e}"] = np.asarray(m.L_max_)
         meta = json.dumps(self._meta(), allow_nan=False).encode("utf-8")
         arrays["meta_json"] = np.frombuffer(meta, dtype=np.uint8)
         path = Path(path)
@@ -410,7 +429,7 @@ class ExpressionModel:
                                       if k in ("sigma", "n_components", "fit_noise_mm",
                                                "n_perturb", "var_floor_mm2", "noise_mm",
                                                "n_curve", "seed", "tv_kwargs")})
-        model.S0_ = get("S0", (N_LANDMARKS, 3))
+        model.S0_ = get("neutral_shape", (N_LANDMARKS, 3))
         model.projection_ = proj
         model.provenance_ = provenance
         model.manifolds_, model.mixtures_ = {}, {}
@@ -425,11 +444,11 @@ class ExpressionModel:
             m.tangents_ = get(f"{e}__tangents", (n, D))
             m.L_ = get(f"{e}__L", (n,))
             m.parent_ = get(f"{e}__parent", (n,), integer=True)
-            cL = get(f"{e}__curve_L", (None,))
+            cL = get(f"synthesis_L_{e}", (None,))
             K = len(cL)
             if K < 2 or not np.all(np.diff(cL) > 0):
-                raise bad(f"table {e}__curve_L is not strictly increasing")
-            m.curve_ = Curve(cL, get(f"{e}__curve_X", (K, D)), get(f"{e}__curve_H", (K, D)))
+                raise bad(f"table synthesis_L_{e} is not strictly increasing")
+            m.curve_ = Curve(cL, get(f"synthesis_table_{e}", (K, D)), get(f"synthesis_H_{e}", (K, D)))
             try:
                 m.sigma_ = float(mani_meta[e]["sigma"])
                 m.L_max_ = float(mani_meta[e]["L_max"])
@@ -437,6 +456,8 @@ class ExpressionModel:
                 raise bad(f"metadata of {e!r} malformed ({exc})") from None
             if not (np.isfinite(m.sigma_) and m.sigma_ > 0 and np.isfinite(m.L_max_) and m.L_max_ > 0):
                 raise bad(f"metadata of {e!r}: sigma and L_max must be positive")
+            if not np.isclose(float(get(f"L_max_{e}", ())), m.L_max_, rtol=1e-9, atol=0.0):
+                raise bad(f"L_max_{e} disagrees with the metadata (tampered file?)")
             mix = ManifoldMixture(n_components=model.n_components, var_floor=model.var_floor_mm2)
             mix.weights_ = get(f"{e}__mix_weights", (None,))
             M = len(mix.weights_)

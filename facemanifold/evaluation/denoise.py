@@ -1,0 +1,186 @@
+"""``facemanifold evaluate denoise``: the paper's Figure 7 protocol on held-out sequences.
+
+Protocol (section 5.1): 20 true shapes per expression (160) taken from held-out
+render folders, evenly spaced over each expression's frames whose own activation
+is at least ``min_activation`` (so neutral frames, where every method is exact,
+do not dilute the figures); each is perturbed 10 times (1600 noisy shapes per
+noise level) by isotropic 3-D Gaussian noise on every landmark coordinate with
+standard deviation ``sigma_mm = sigma_px / px_per_mm``, ``px_per_mm = focal /
+distance`` of the frontal 640 x 480 view (so the projected noise has ``sigma_px``
+per image axis). Methods: Initial (the noisy shape), Tensor Voting (eq. 11 over
+the eight manifolds: Algorithm 2 per manifold, eq. 8-9 posterior with the known
+perturbation as observation noise in Sigma), NPCA and SPCA at 90/85/75 % energy
+learned on all training samples of all expressions. Metrics on the frontal
+projection, against the projected truth: ``mean_px`` mean distance per point,
+``max_px`` the largest distance among the 42 points (averaged over samples),
+``within_2px`` percentage of points within 2 px.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from facemanifold.errors import InputError
+from facemanifold.evaluation._common import load_model, pyplot, save_figure, write_csv, write_json
+from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.manifold.baselines import paper_baselines
+
+COLUMNS = ["method", "noise", "mean_px", "max_px", "within_2px"]
+DEFAULT_NOISE_PX = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+TV = "Tensor Voting"
+
+
+def select_truth(seqs, *, per_expression: int = 20, min_activation: float = 0.1
+                 ) -> tuple[np.ndarray, list[str]]:
+    """(160, 126) true deformations and their expression labels from held-out sequences."""
+    X, labels = [], []
+    for e in EXPRESSIONS:
+        rows = [s.X[s.activation(e) >= min_activation] for s in seqs if s.expression == e]
+        pool = np.vstack(rows) if rows else np.zeros((0, 126))
+        if len(pool) == 0:
+            raise InputError(f"denoise: no held-out frames of {e!r} with activation >= {min_activation}")
+        idx = np.linspace(0, len(pool) - 1, per_expression).round().astype(int)
+        X.append(pool[idx])
+        labels += [e] * per_expression
+    return np.vstack(X), labels
+
+
+def _metrics(proj, S0, X_true, X_hat) -> tuple[float, float, float]:
+    P_t = proj.project(S0 + X_true.reshape(-1, 42, 3))
+    P_h = proj.project(S0 + X_hat.reshape(-1, 42, 3))
+    d = np.linalg.norm(P_h - P_t, axis=-1)  # (n, 42)
+    return float(d.mean()), float(d.max(axis=1).mean()), float(100.0 * np.mean(d <= 2.0))
+
+
+def evaluate_denoise(model, seqs, out: Path, *, noise_px=DEFAULT_NOISE_PX, repeats: int = 10,
+                     per_expression: int = 20, seed: int = 0, min_activation: float = 0.1,
+                     training_paths: set[str] | None = None) -> dict:
+    out = Path(out)
+    if training_paths:
+        clash = [str(s.path) for s in seqs if str(Path(s.path).resolve()) in training_paths]
+        if clash:
+            raise InputError(f"denoise: held-out folders were used for training: {clash}")
+    truth, labels = select_truth(seqs, per_expression=per_expression, min_activation=min_activation)
+    X_true = np.repeat(truth, repeats, axis=0)
+    proj, S0 = model.projection_, model.S0_
+    baselines = paper_baselines(model.training_samples())
+    rng = np.random.default_rng(seed)
+    rows, t_tv = [], 0.0
+    for npx in noise_px:
+        s_mm = float(npx) / proj.px_per_mm
+        X_noisy = X_true + rng.normal(0.0, s_mm, X_true.shape)
+        t0 = time.perf_counter()
+        X_tv = model.project(X_noisy, noise_mm=s_mm)
+        t_tv += time.perf_counter() - t0
+        for name, X_hat in [("Initial", X_noisy), (TV, X_tv)] + [(b.name, b.project(X_noisy))
+                                                                 for b in baselines]:
+            mean_px, max_px, within = _metrics(proj, S0, X_true, X_hat)
+            rows.append({"method": name, "noise": float(npx), "mean_px": mean_px,
+                         "max_px": max_px, "within_2px": within})
+    write_csv(out / "denoise.csv", rows, COLUMNS)
+    targets = check_targets(rows, list(noise_px))
+    summary = {
+        "protocol": {"true_shapes": len(truth), "per_expression": per_expression,
+                     "repeats": repeats, "noisy_samples_per_level": len(X_true),
+                     "noise_px": [float(v) for v in noise_px], "px_per_mm": proj.px_per_mm,
+                     "min_activation": min_activation, "seed": seed,
+                     "held_out": [str(s.path) for s in seqs],
+                     "pca_components": {b.name: b.n_components_ for b in baselines}},
+        "rows": rows, "targets": targets,
+        "tv_ms_per_frame": 1e3 * t_tv / (len(X_true) * len(noise_px)),
+    }
+    write_json(out / "denoise.json", summary)
+    plot_denoise(rows, out / "denoise.png")
+    return summary
+
+
+def check_targets(rows: list[dict], levels: list[float]) -> dict:
+    """TV best on all three metrics at every level from the second; at the highest
+    level its mean error at least 25 % below the best PCA variant."""
+    best_everywhere, failures = True, []
+    for lv in levels[1:]:
+        at = [r for r in rows if r["noise"] == float(lv) and r["method"] != "Initial"]
+        tv = next(r for r in at if r["method"] == TV)
+        others = [r for r in at if r["method"] != TV]
+        for key, better in (("mean_px", min), ("max_px", min), ("within_2px", max)):
+            champion = better(others, key=lambda r, k=key: r[k])
+            beaten = (tv[key] <= champion[key]) if better is min else (tv[key] >= champion[key])
+            if not beaten:
+                best_everywhere = False
+                failures.append(f"{key} at {lv:g} px: {champion['method']} {champion[key]:.3f} "
+                                f"vs TV {tv[key]:.3f}")
+    top = float(levels[-1])
+    tv_top = next(r for r in rows if r["noise"] == top and r["method"] == TV)["mean_px"]
+    pca_top = min(r["mean_px"] for r in rows if r["noise"] == top and "PCA" in r["method"])
+    reduction = 1.0 - tv_top / pca_top if pca_top > 0 else 0.0
+    return {"tv_best_from_second_level": best_everywhere, "failures": failures,
+            "highest_level_reduction_vs_best_pca": reduction,
+            "highest_level_target_met": reduction >= 0.25}
+
+
+def plot_denoise(rows: list[dict], path: Path) -> None:
+    plt = pyplot()
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    titles = {"mean_px": "mean pixel displacement per point", "max_px": "largest pixel distance",
+              "within_2px": "% points within 2 px"}
+    for ax, key in zip(axes, ("mean_px", "max_px", "within_2px")):
+        for m in methods:
+            rr = [r for r in rows if r["method"] == m]
+            style = dict(lw=2.5, color="k") if m == TV else dict(lw=1.2, ls="--" if m == "Initial" else "-")
+            ax.plot([r["noise"] for r in rr], [r[key] for r in rr], marker="o", ms=3, label=m, **style)
+        ax.set_xlabel("noise sigma (px)")
+        ax.set_title(titles[key], fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Denoising (paper Figure 7 protocol)", fontsize=11)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+
+
+def format_table(rows: list[dict]) -> str:
+    lines = [f"{'method':<14} {'noise':>5} {'mean_px':>8} {'max_px':>8} {'<=2px %':>8}"]
+    for r in rows:
+        lines.append(f"{r['method']:<14} {r['noise']:>5.1f} {r['mean_px']:>8.3f} "
+                     f"{r['max_px']:>8.3f} {r['within_2px']:>8.1f}")
+    return "\n".join(lines)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("denoise", help="Figure 7: denoising vs noise level, TV vs NPCA/SPCA",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
+    p.add_argument("render_dirs", type=Path, nargs="+", metavar="RENDER_DIR",
+                   help="held-out render folders (not the training ones)")
+    p.add_argument("--out", type=Path, default=Path("eval_denoise"), help="output folder")
+    p.add_argument("--noise-px", type=float, nargs="+", default=list(DEFAULT_NOISE_PX),
+                   help="projected noise standard deviations in px (default: %(default)s)")
+    p.add_argument("--repeats", type=int, default=10, help="perturbations per true shape")
+    p.add_argument("--per-expression", type=int, default=20, help="true shapes per expression")
+    p.add_argument("--source", choices=("groundtruth", "tracked"), default="groundtruth")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from facemanifold.manifold.data import load_sequences
+
+    model = load_model(args.model)
+    seqs = load_sequences(args.render_dirs, args.source)
+    train = {p["path"] for v in model.provenance_.get("sequences", {}).values() for p in v}
+    s = evaluate_denoise(model, seqs, args.out, noise_px=args.noise_px, repeats=args.repeats,
+                         per_expression=args.per_expression, seed=args.seed,
+                         training_paths=train)
+    print(format_table(s["rows"]))
+    t = s["targets"]
+    print(f"TV best on all metrics from the second level: {t['tv_best_from_second_level']}; "
+          f"highest level: TV mean error {100 * t['highest_level_reduction_vs_best_pca']:.0f}% "
+          f"below the best PCA (target 25%): {'met' if t['highest_level_target_met'] else 'NOT met'}")
+    for f in t["failures"]:
+        print(f"  not best: {f}")
+    print(f"outputs in {args.out}")
+    return 0

@@ -1,0 +1,76 @@
+"""``facemanifold evaluate dimensionality``: paper Table 1, the share of each expression's
+training samples that Tensor Voting classifies as 1-D (target >= 90 %, paper 85-95 %)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from facemanifold.evaluation._common import load_model, pyplot, save_figure, write_csv, write_json
+from facemanifold.landmarks import EXPRESSIONS
+
+#: Table 1 of the paper (% classified as 1-D).
+PAPER_TABLE1 = {"surprise": 90.1, "anger": 85.3, "joy": 93.4, "disgust": 95.3, "sadness": 90.1,
+                "eyes_close": 88.7, "blink_left": 92.4, "blink_right": 93.9}
+TARGET_PERCENT = 90.0
+COLUMNS = ["expression", "n_samples", "percent_1d", "paper_percent_1d", "sigma", "L_max"]
+
+
+def table1_rows(model) -> list[dict]:
+    rows = []
+    for e in EXPRESSIONS:
+        m = model.manifolds_[e]
+        rows.append({"expression": e, "n_samples": int(len(m.dimensions_)),
+                     "percent_1d": float(100.0 * np.mean(m.dimensions_ == 1)),
+                     "paper_percent_1d": PAPER_TABLE1[e], "sigma": float(m.sigma_),
+                     "L_max": float(m.L_max_)})
+    return rows
+
+
+def format_table1(rows: list[dict]) -> str:
+    lines = [f"{'expression':<12} {'n':>4} {'% 1-D':>7} {'paper':>6}"]
+    for r in rows:
+        lines.append(f"{r['expression']:<12} {r['n_samples']:>4} {r['percent_1d']:>6.1f}% "
+                     f"{r['paper_percent_1d']:>5.1f}%")
+    return "\n".join(lines)
+
+
+def evaluate_dimensionality(model, out: Path) -> dict:
+    out = Path(out)
+    rows = table1_rows(model)
+    write_csv(out / "dimensionality.csv", rows, COLUMNS)
+    ok = all(r["percent_1d"] >= TARGET_PERCENT for r in rows)
+    summary = {"rows": rows, "target_percent": TARGET_PERCENT, "target_met": ok}
+    write_json(out / "dimensionality.json", summary)
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r["percent_1d"] for r in rows], 0.4, label="this model")
+    ax.bar(x + 0.2, [r["paper_percent_1d"] for r in rows], 0.4, label="paper Table 1")
+    ax.axhline(TARGET_PERCENT, color="k", ls="--", lw=0.8, label=f"target {TARGET_PERCENT:.0f}%")
+    ax.set_xticks(x, [r["expression"] for r in rows], rotation=30, ha="right")
+    ax.set_ylabel("% samples classified 1-D")
+    ax.set_ylim(0, 105)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, out / "dimensionality.png", dpi=110)
+    return summary
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dimensionality", help="Table 1: share of training samples voted 1-D",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
+    p.add_argument("--out", type=Path, default=Path("eval_dimensionality"),
+                   help="output folder (default: %(default)s)")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    summary = evaluate_dimensionality(load_model(args.model), args.out)
+    print(format_table1(summary["rows"]))
+    print(f"target >= {TARGET_PERCENT:.0f}% for every expression: "
+          f"{'met' if summary['target_met'] else 'NOT met'}; outputs in {args.out}")
+    return 0

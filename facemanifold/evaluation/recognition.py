@@ -1,0 +1,125 @@
+"""``facemanifold evaluate recognition``: expression label and activation level on held-out frames.
+
+- Accuracy: argmax of the eq. 9 posterior on held-out frames whose ground-truth
+  activation of their sequence's expression is >= 0.5 (target >= 95 %).
+- Activation level: Spearman rank correlation between L of an expression's
+  manifold (Algorithm 2) and that expression's ground-truth activation over all
+  frames of its held-out sequences (target >= 0.98 per expression).
+Optional ``noise_px`` perturbs the deformations first (3-D Gaussian, as denoise).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import spearmanr
+
+from facemanifold.evaluation._common import load_model, pyplot, save_figure, write_csv, write_json
+from facemanifold.landmarks import EXPRESSIONS
+
+COLUMNS = ["expression", "n_frames", "n_active", "accuracy", "spearman"]
+ACC_TARGET, RHO_TARGET = 0.95, 0.98
+
+
+def evaluate_recognition(model, seqs, out: Path, *, active: float = 0.5, noise_px: float = 0.0,
+                         seed: int = 0) -> dict:
+    out = Path(out)
+    rng = np.random.default_rng(seed)
+    s_mm = noise_px / model.projection_.px_per_mm
+    per: dict[str, dict] = {e: {"L": [], "a": [], "hit": [], "conf": []} for e in EXPRESSIONS}
+    confusion = np.zeros((len(EXPRESSIONS), len(EXPRESSIONS)), dtype=int)
+    for s in seqs:
+        X = s.X + (rng.normal(0.0, s_mm, s.X.shape) if s_mm > 0 else 0.0)
+        inf = model.infer_batch(X, noise_mm=s_mm if s_mm > 0 else None)
+        c = EXPRESSIONS.index(s.expression)
+        a = s.activation()
+        d = per[s.expression]
+        d["L"].append(inf.L_scaled[:, c])
+        d["a"].append(a)
+        on = a >= active
+        pred = np.argmax(inf.posterior[on], axis=1)
+        d["hit"].append(pred == c)
+        np.add.at(confusion, (np.full(pred.shape, c), pred), 1)
+    rows = []
+    for e in EXPRESSIONS:
+        d = per[e]
+        if not d["L"]:
+            continue
+        L, a, hit = np.concatenate(d["L"]), np.concatenate(d["a"]), np.concatenate(d["hit"])
+        rho = float(spearmanr(L, a).statistic) if np.ptp(a) > 0 else float("nan")
+        rows.append({"expression": e, "n_frames": int(len(L)), "n_active": int(len(hit)),
+                     "accuracy": float(hit.mean()) if len(hit) else float("nan"),
+                     "spearman": rho, "_L": L, "_a": a})
+    n_act = sum(r["n_active"] for r in rows)
+    acc = float(sum(r["accuracy"] * r["n_active"] for r in rows if r["n_active"]) / max(n_act, 1))
+    write_csv(out / "recognition.csv", rows, COLUMNS)
+    summary = {
+        "accuracy": acc, "n_active_frames": n_act, "active_threshold": active,
+        "noise_px": noise_px,
+        "rows": [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows],
+        "confusion": {"labels": list(EXPRESSIONS), "matrix": confusion.tolist()},
+        "targets": {"accuracy": ACC_TARGET, "spearman": RHO_TARGET,
+                    "accuracy_met": acc >= ACC_TARGET,
+                    "spearman_met": all(r["spearman"] >= RHO_TARGET for r in rows)},
+        "held_out": [str(s.path) for s in seqs],
+    }
+    summary = _json_safe(summary)
+    write_json(out / "recognition.json", summary)
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for r in rows:
+        axes[0].plot(r["_a"], r["_L"], ".", ms=4, label=f"{r['expression']} (rho {r['spearman']:.3f})")
+    axes[0].plot([0, 1], [0, 1], "k:", lw=0.8)
+    axes[0].set_xlabel("ground-truth activation")
+    axes[0].set_ylabel("L scaled to [0, 1]")
+    axes[0].legend(fontsize=7)
+    im = axes[1].imshow(confusion, cmap="Blues")
+    axes[1].set_xticks(range(8), EXPRESSIONS, rotation=45, ha="right", fontsize=7)
+    axes[1].set_yticks(range(8), EXPRESSIONS, fontsize=7)
+    axes[1].set_xlabel("argmax posterior")
+    axes[1].set_ylabel(f"true (activation >= {active:.1f})")
+    axes[1].set_title(f"accuracy {100 * acc:.1f}%", fontsize=10)
+    fig.colorbar(im, ax=axes[1], fraction=0.046)
+    fig.tight_layout()
+    save_figure(fig, out / "recognition.png", dpi=110)
+    return summary
+
+
+def _json_safe(obj):
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("recognition", help="expression accuracy and L-vs-activation correlation",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
+    p.add_argument("render_dirs", type=Path, nargs="+", metavar="RENDER_DIR",
+                   help="held-out render folders")
+    p.add_argument("--out", type=Path, default=Path("eval_recognition"), help="output folder")
+    p.add_argument("--noise-px", type=float, default=0.0, help="optional perturbation (px)")
+    p.add_argument("--source", choices=("groundtruth", "tracked"), default="groundtruth")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from facemanifold.manifold.data import load_sequences
+
+    s = evaluate_recognition(load_model(args.model), load_sequences(args.render_dirs, args.source),
+                             args.out, noise_px=args.noise_px)
+    print(f"{'expression':<12} {'frames':>6} {'active':>6} {'acc':>6} {'spearman':>8}")
+    for r in s["rows"]:
+        acc = "n/a" if r["accuracy"] is None else f"{100 * r['accuracy']:.1f}%"
+        rho = "n/a" if r["spearman"] is None else f"{r['spearman']:.4f}"
+        print(f"{r['expression']:<12} {r['n_frames']:>6} {r['n_active']:>6} {acc:>6} {rho:>8}")
+    t = s["targets"]
+    print(f"accuracy {100 * s['accuracy']:.1f}% (target 95%: {'met' if t['accuracy_met'] else 'NOT met'}); "
+          f"Spearman >= 0.98 everywhere: {'met' if t['spearman_met'] else 'NOT met'}; outputs in {args.out}")
+    return 0

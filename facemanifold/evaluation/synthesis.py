@@ -1,0 +1,79 @@
+"""Expression synthesis with Algorithm 1 (paper section 5.2, Figure 11).
+
+``synthesize_sweep`` sweeps L from neutral (0) to the apex (the training maximum)
+on one manifold and writes ``shapes.json`` + ``shapes.npz`` (L, L_scaled, X, S)
+and ``strip.png``: the frontal projection of the 42 landmarks at every step.
+``roundtrip_px`` measures how well Algorithm 1 at the training samples' own L
+reproduces them (largest projected error, px).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from facemanifold.errors import InputError
+from facemanifold.evaluation._common import pyplot, save_figure, write_json
+from facemanifold.io.atomic import atomic_open
+from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES
+
+
+def synthesize_sweep(model, expression: str, out: Path, *, frames: int = 20,
+                     method: str = "table") -> dict:
+    if expression not in EXPRESSIONS:
+        raise InputError(f"expression: expected one of {EXPRESSIONS}, got {expression!r}")
+    if frames < 2:
+        raise InputError(f"frames: need at least 2, got {frames}")
+    out = Path(out)
+    s = np.linspace(0.0, 1.0, frames)
+    X = np.atleast_2d(model.synthesize(expression, s, scaled=True, method=method))
+    S = model.shape(X)
+    P = model.projection_.project(S)
+    L = s * model.L_max[expression]
+    with atomic_open(out / "shapes.npz", "wb") as fh:
+        np.savez_compressed(fh, L=L, L_scaled=s, X=X, S=S, pixels=P)
+    doc = {"format": "facemanifold.synthesis", "version": 1, "expression": expression,
+           "method": method, "landmark_names": list(LANDMARK_NAMES),
+           "frames": [{"L": float(L[i]), "L_scaled": float(s[i]),
+                       "S": np.round(S[i], 5).tolist(), "pixels": np.round(P[i], 3).tolist()}
+                      for i in range(frames)]}
+    write_json(out / "shapes.json", doc)
+    plot_strip(P, s, expression, out / "strip.png", model.projection_)
+    return {"expression": expression, "frames": frames, "L_max": float(model.L_max[expression]),
+            "max_displacement_px": float(np.linalg.norm(P - P[:1], axis=-1).max())}
+
+
+def plot_strip(P: np.ndarray, s: np.ndarray, expression: str, path: Path, proj) -> None:
+    plt = pyplot()
+    n = len(P)
+    cols = min(n, 10)
+    rows = int(np.ceil(n / cols))
+    lo, hi = P.reshape(-1, 2).min(0) - 8, P.reshape(-1, 2).max(0) + 8
+    fig, axes = plt.subplots(rows, cols, figsize=(1.6 * cols, 1.8 * rows), squeeze=False)
+    for i, ax in enumerate(axes.ravel()):
+        ax.set_axis_off()
+        if i >= n:
+            continue
+        ax.plot(P[0, :, 0], P[0, :, 1], ".", color="0.75", ms=2)
+        ax.plot(P[i, :, 0], P[i, :, 1], ".", color="crimson", ms=2.5)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(hi[1], lo[1])  # image y down
+        ax.set_aspect("equal")
+        ax.set_title(f"L={s[i]:.2f}", fontsize=7)
+    fig.suptitle(f"{expression}: Algorithm 1 from neutral to apex (grey: neutral)", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+
+
+def roundtrip_px(model, expression: str, *, method: str = "table") -> float:
+    """Largest projected distance (px) between training samples and Algorithm 1 at their L."""
+    m = model.manifolds_[expression]
+    X = np.atleast_2d(model.synthesize(expression, m.L_, method=method))
+    proj = model.projection_
+    d = np.linalg.norm(proj.project(model.shape(X)) - proj.project(model.shape(m.samples_)), axis=-1)
+    return float(d.max())
+
+
+def write_summary(out: Path, summary: dict) -> None:
+    write_json(Path(out) / "synthesis.json", summary)

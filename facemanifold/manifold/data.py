@@ -1,0 +1,162 @@
+"""Training and evaluation samples from render folders (paper section 2).
+
+A render folder holds ``groundtruth.json`` (the renderer's ground truth) and, once
+the tracker has run on its video, ``track.csv``. Each sequence gives the
+deformations X = S - S0 (F, 126) of its frames in the head frame (mm), labelled
+by the sequence's dominant expression (``GroundTruth.dominant_expression``).
+
+Sources (``--source``)
+----------------------
+- ``groundtruth``: S = the rendered 3-D landmarks in the head frame.
+- ``tracked``: S = the tracker's back-projected landmarks, read from
+  ``track.csv`` columns ``lm3d_head_x_<k>``, ``lm3d_head_y_<k>``, ``lm3d_head_z_<k>``
+  (k = 0..41, head frame mm, the paper's "project these landmark points into 3D by
+  using a previously generated 3D face model"); rows with ``success`` 0 are skipped.
+  S0 is the ground truth's neutral shape (the face model used for back-projection).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from facemanifold.errors import FileFormatError, InputError
+from facemanifold.io.groundtruth import GroundTruth, load_groundtruth
+from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
+from facemanifold.manifold.model import FrontalProjection
+
+SOURCES = ("groundtruth", "tracked")
+TRACK_COLUMNS = tuple(f"lm3d_head_{a}_{k}" for k in range(N_LANDMARKS) for a in "xyz")
+
+
+@dataclass
+class Sequence:
+    """One render folder's samples: ``X`` (F, 126), ``activations`` (F, 8), ``frames`` (F,)."""
+
+    path: Path
+    expression: str
+    X: np.ndarray
+    activations: np.ndarray
+    frames: np.ndarray
+    S0: np.ndarray
+    projection: FrontalProjection
+    source: str
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.X)
+
+    def activation(self, expression: str | None = None) -> np.ndarray:
+        return self.activations[:, EXPRESSIONS.index(expression or self.expression)]
+
+
+def projection_of(gt: GroundTruth) -> FrontalProjection:
+    """The 640 x 480 frontal view matching a render: its focal length (rescaled to a
+    640-pixel-wide image) and its median head distance."""
+    w = float(gt.image_size[0]) or 640.0
+    return FrontalProjection(focal_px=float(gt.camera.K[0, 0]) * 640.0 / w,
+                             distance_mm=float(np.median(np.linalg.norm(gt.head_t, axis=1))))
+
+
+def _activations_in_order(gt: GroundTruth) -> np.ndarray:
+    out = np.zeros((gt.n_frames, len(EXPRESSIONS)))
+    for k, e in enumerate(EXPRESSIONS):
+        if e in gt.expressions:
+            out[:, k] = gt.activation(e)
+    return out
+
+
+def read_tracked(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
+    """``track.csv`` -> (frame indices (F,), head-frame landmarks (F, 42, 3))."""
+    csv_path = path / "track.csv"
+    if not csv_path.is_file():
+        raise FileFormatError(
+            f"{path}: --source tracked needs {csv_path.name} (run `facemanifold track` on the "
+            "render first), with columns frame, success and lm3d_head_x_<k>/_y_<k>/_z_<k> for "
+            "k = 0..41 (head-frame landmarks in mm)")
+    try:
+        with open(csv_path, newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise FileFormatError(f"{csv_path}: not readable CSV ({exc})") from None
+    if not rows:
+        raise FileFormatError(f"{csv_path}: empty")
+    col = {h.strip(): i for i, h in enumerate(rows[0])}
+    missing = [c for c in ("frame", *TRACK_COLUMNS) if c not in col]
+    if missing:
+        raise FileFormatError(
+            f"{csv_path}: no back-projected 3-D landmarks (missing columns "
+            f"{', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}); the tracked source "
+            "is not available for this track.csv")
+    frames, pts = [], []
+    for r in rows[1:]:
+        if not r or not any(x.strip() for x in r):
+            continue
+        try:
+            if "success" in col and float(r[col["success"]] or 0) == 0:
+                continue
+            frames.append(int(float(r[col["frame"]])))
+            pts.append([float(r[col[c]]) for c in TRACK_COLUMNS])
+        except (ValueError, IndexError) as exc:
+            raise FileFormatError(f"{csv_path}: bad row ({exc})") from None
+    if not frames:
+        raise FileFormatError(f"{csv_path}: no successfully tracked rows")
+    S = np.asarray(pts).reshape(len(pts), N_LANDMARKS, 3)
+    if not np.all(np.isfinite(S)):
+        raise FileFormatError(f"{csv_path}: NaN or inf in the 3-D landmark columns")
+    return np.asarray(frames), S
+
+
+def load_sequence(path: str | os.PathLike, source: str = "groundtruth") -> Sequence:
+    """Read one render folder (see the module docstring for the sources)."""
+    if source not in SOURCES:
+        raise InputError(f"source: expected one of {SOURCES}, got {source!r}")
+    path = Path(path)
+    gt = load_groundtruth(path)
+    acts = _activations_in_order(gt)
+    if source == "groundtruth":
+        X, frames, A = gt.deformations(), gt.frame_index, acts
+    else:
+        frames, S = read_tracked(path, gt)
+        pos = {int(f): i for i, f in enumerate(gt.frame_index)}
+        keep = [i for i, f in enumerate(frames) if int(f) in pos]
+        if not keep:
+            raise FileFormatError(f"{path}/track.csv: no frame matches the ground truth's frames")
+        frames, S = frames[keep], S[keep]
+        X = (S - gt.neutral_shape[None]).reshape(len(S), -1)
+        A = acts[[pos[int(f)] for f in frames]]
+    return Sequence(path=path, expression=gt.dominant_expression(), X=X, activations=A,
+                    frames=np.asarray(frames), S0=gt.neutral_shape, projection=projection_of(gt),
+                    source=source)
+
+
+def load_sequences(paths, source: str = "groundtruth") -> list[Sequence]:
+    """Several render folders; they must share the neutral shape (one person)."""
+    seqs = [load_sequence(p, source) for p in paths]
+    if not seqs:
+        raise InputError("no render folders given")
+    S0 = seqs[0].S0
+    for s in seqs[1:]:
+        if not np.allclose(s.S0, S0, atol=1e-3):
+            raise InputError(f"{s.path}: neutral shape differs from {seqs[0].path} "
+                             "(the model is person-specific: one face per model)")
+    return seqs
+
+
+def training_samples(seqs: list[Sequence]) -> tuple[dict[str, np.ndarray], dict]:
+    """Group sequences by expression -> (samples, provenance). Every expression is needed."""
+    samples: dict[str, list[np.ndarray]] = {e: [] for e in EXPRESSIONS}
+    prov: dict[str, list] = {e: [] for e in EXPRESSIONS}
+    for s in seqs:
+        samples[s.expression].append(s.X)
+        prov[s.expression].append({"path": str(s.path), "frames": int(s.n_frames),
+                                   "source": s.source})
+    missing = [e for e in EXPRESSIONS if not samples[e]]
+    if missing:
+        raise InputError(f"no training sequence for {missing} (the expression of a sequence is "
+                         "the dominant activation of its ground truth)")
+    return {e: np.vstack(v) for e, v in samples.items()}, prov
