@@ -1,0 +1,87 @@
+"""Landmark detectors find their patch on held-out synthetic images; save/load round trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from facemanifold.errors import FileFormatError, InputError, NotFittedError
+from facemanifold.tracking.detectors import LandmarkDetectors, similarity_fit
+from facemanifold.tracking.synthetic import make_sequence
+
+
+@pytest.fixture(scope="module")
+def data():
+    train = make_sequence(16, seed=3, yaw_amp=10, expressions=("surprise",))
+    test = make_sequence(5, seed=3, yaw_amp=8, phase=2.0, expressions=("joy",))
+    return train, test
+
+
+@pytest.fixture(scope="module")
+def linear(data):
+    train, _ = data
+    return LandmarkDetectors(n_views=1).fit(train.frames, train.landmarks_2d)
+
+
+def test_detects_patch_on_unseen_frames(data, linear):
+    _, test = data
+    rng = np.random.default_rng(0)
+    errs, errs0 = [], []
+    for f in range(len(test.frames)):
+        gt = test.landmarks_2d[f]
+        pred = gt + rng.normal(0, 2.0, gt.shape)
+        det = linear.detect(test.frames[f], pred)
+        errs.append(np.linalg.norm(det.points - gt, axis=1))
+        errs0.append(np.linalg.norm(pred - gt, axis=1))
+        assert det.confidence.shape == (42,) and np.all((det.confidence >= 0) & (det.confidence <= 1))
+    errs, errs0 = np.concatenate(errs), np.concatenate(errs0)
+    assert np.median(errs) < 0.6 < np.median(errs0)
+    assert np.mean(errs) < 1.0
+
+
+def test_save_load_round_trip(data, linear, tmp_path):
+    _, test = data
+    path = tmp_path / "det.npz"
+    linear.save(path)
+    again = LandmarkDetectors.load(path)
+    a = linear.detect(test.frames[0], test.landmarks_2d[0] + 1.0)
+    b = again.detect(test.frames[0], test.landmarks_2d[0] + 1.0)
+    np.testing.assert_allclose(a.points, b.points, atol=1e-6)
+    with np.load(path, allow_pickle=False) as z:  # never needs pickles
+        assert "weights" in z.files
+
+
+def test_boost_variant_trains_and_round_trips(data, tmp_path):
+    train, test = data
+    det = LandmarkDetectors(method="boost", n_views=1, weak_count=10).fit(
+        train.frames[:6], train.landmarks_2d[:6])
+    gt = test.landmarks_2d[0]
+    r = det.detect(test.frames[0], gt + 1.5)
+    assert np.median(np.linalg.norm(r.points - gt, axis=1)) < 2.0
+    det.save(tmp_path / "b.npz")
+    r2 = LandmarkDetectors.load(tmp_path / "b.npz").detect(test.frames[0], gt + 1.5)
+    np.testing.assert_allclose(r.points, r2.points, atol=1e-6)
+
+
+def test_similarity_fit_exact():
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(10, 2))
+    a, s = np.deg2rad(30), 1.7
+    A = s * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    M = similarity_fit(src, src @ A.T + [3, -2])
+    np.testing.assert_allclose(M, np.column_stack([A, [3, -2]]), atol=1e-9)
+
+
+def test_errors(tmp_path, data):
+    with pytest.raises(NotFittedError):
+        LandmarkDetectors().detect(np.zeros((10, 10), np.uint8), np.zeros((42, 2)))
+    with pytest.raises(InputError):
+        LandmarkDetectors(method="svm").fit(data[0].frames[:2], data[0].landmarks_2d[:2])
+    with pytest.raises(InputError):
+        LandmarkDetectors().fit(data[0].frames[:2], data[0].landmarks_2d[:3])
+    bad = tmp_path / "x.npz"
+    np.savez(bad, a=np.zeros(3))
+    with pytest.raises(FileFormatError):
+        LandmarkDetectors.load(bad)
+    with pytest.raises(FileFormatError):
+        LandmarkDetectors.load(tmp_path / "missing.npz")
