@@ -1,0 +1,355 @@
+"""The built-in rigged face and bring-your-own-face import (scenes/blender/face_*.py)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from facemanifold.landmarks import (
+    BROW_LEFT,
+    BROW_RIGHT,
+    EXPRESSIONS,
+    EYE_LEFT,
+    EYE_RIGHT,
+    IBUG68_INDICES,
+    LANDMARK_NAMES,
+    MOUTH,
+    NOSE,
+)
+
+pytestmark = pytest.mark.blender
+
+REGIONS = {"brows": set(BROW_LEFT + BROW_RIGHT), "eye_left": set(EYE_LEFT),
+           "eye_right": set(EYE_RIGHT), "nose": set(NOSE), "mouth": set(MOUTH)}
+#: regions each expression may move (> 1 mm), and the one it must move most
+ALLOWED = {
+    "surprise": ("brows", "eye_left", "eye_right", "mouth"),
+    "anger": ("brows", "eye_left", "eye_right", "mouth", "nose"),
+    "joy": ("mouth", "eye_left", "eye_right", "nose"),
+    "disgust": ("brows", "nose", "mouth", "eye_left", "eye_right"),
+    "sadness": ("brows", "mouth"),
+    "eyes_close": ("eye_left", "eye_right"),
+    "blink_left": ("eye_left",),
+    "blink_right": ("eye_right",),
+}
+OWN = {"surprise": "mouth", "anger": "brows", "joy": "mouth", "disgust": "mouth", "sadness": "brows",
+       "eyes_close": "eye_left", "blink_left": "eye_left", "blink_right": "eye_right"}
+LID_PAIRS = {"right": ((37, 41), (38, 40)), "left": ((43, 47), (44, 46))}  # iBUG upper/lower pairs
+K = {i: IBUG68_INDICES.index(i) for i in IBUG68_INDICES}
+ZERO = dict.fromkeys(EXPRESSIONS, 0.0)
+
+
+@pytest.fixture(scope="module")
+def bpy_env(tmp_path_factory):
+    d = tmp_path_factory.mktemp("blender")
+    old = {k: os.environ.get(k) for k in ("XDG_CACHE_HOME", "BLENDER_USER_RESOURCES")}
+    os.environ["XDG_CACHE_HOME"] = str(d / "cache")
+    os.environ["BLENDER_USER_RESOURCES"] = str(d / "user")
+    import bpy
+
+    yield bpy
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@pytest.fixture(scope="module")
+def face(bpy_env):
+    bpy = bpy_env
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    from scenes.blender.face_builder import build_face
+
+    rig = build_face()
+    yield rig
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def _lm(rig, **acts):
+    rig.set_activations(ZERO)
+    rig.set_activations(acts)
+    return rig.landmarks_head_mm()
+
+
+def _path(rig, control, n=11):
+    return np.array([_lm(rig, **{control: a}) for a in np.linspace(0.0, 1.0, n)])
+
+
+def chord_deviation(path: np.ndarray) -> float:
+    """Max distance of a path (n, 3) from the chord between its ends, over the chord length."""
+    chord = path[-1] - path[0]
+    L = np.linalg.norm(chord)
+    u = chord / L
+    rel = path - path[0]
+    return float(np.linalg.norm(rel - np.outer(rel @ u, u), axis=1).max() / L)
+
+
+# --------------------------------------------------------------------------- the neutral face
+
+
+def test_dimensions_landmarks_and_sides(face):
+    verts, tris = face.neutral_mesh_head_mm()
+    assert verts.ndim == 2 and verts.shape[1] == 3 and 1500 < len(verts) < 8000
+    assert tris.shape[1] == 3 and tris.min() >= 0 and tris.max() < len(verts)
+    lm68 = verts[face.lm68_vertex_indices]
+    chin_to_crown = verts[:, 1].max() - lm68[8, 1]
+    assert 180.0 <= chin_to_crown <= 240.0, chin_to_crown
+    assert 130.0 <= np.ptp(verts[:, 0]) <= 185.0  # head width, ears included
+    assert 170.0 <= np.ptp(verts[verts[:, 1] > -60, 2]) <= 230.0  # glabella/nose to back of head
+    idx = face.landmark_vertex_indices
+    assert idx.shape == (42,) and len(set(idx.tolist())) == 42
+    lm = _lm(face)
+    assert np.allclose(lm, verts[idx], atol=1e-3)  # at rest the rig does not move anything
+    assert face.root.parent is None and face.skin in face.objects and len(face.objects) >= 3
+    for k, name in enumerate(LANDMARK_NAMES):
+        if "left" in name:
+            assert lm[k, 0] > 5.0, name
+        elif "right" in name:
+            assert lm[k, 0] < -5.0, name
+        else:
+            assert abs(lm[k, 0]) < 1e-3, name
+    # vertical order and the nose in front
+    y = {g: lm[list(REGIONS[g]), 1].mean() for g in REGIONS}
+    assert y["brows"] > y["eye_left"] > y["nose"] > y["mouth"]
+    assert np.argmax(lm[:, 2]) == LANDMARK_NAMES.index("nose_tip")
+    # the head frame origin is between the eyes: eye contours centred on x = +-32, y ~ 0
+    for grp, sgn in (("eye_left", 1), ("eye_right", -1)):
+        c = lm[list(REGIONS[grp])].mean(axis=0)
+        assert abs(c[0] - sgn * 32.0) < 2.5 and abs(c[1]) < 3.0 and 0 < c[2] < 13
+
+
+def test_neutral_is_symmetric(face):
+    lm = _lm(face)
+    mirror = {}
+    for k, name in enumerate(LANDMARK_NAMES):
+        other = name.replace("left", "#").replace("right", "left").replace("#", "right")
+        mirror[k] = LANDMARK_NAMES.index(other)
+    m = np.array([mirror[k] for k in range(42)])
+    assert np.abs(lm[m] * [-1, 1, 1] - lm).max() < 1e-3
+    import trimesh
+
+    verts, tris = face.neutral_mesh_head_mm()
+    mesh = trimesh.Trimesh(verts, tris, process=False)
+    front = verts[(verts[:, 2] > 0) & (verts[:, 1] > -120)]
+    _, dist, _ = trimesh.proximity.closest_point(mesh, front * [-1, 1, 1])
+    assert np.percentile(dist, 99) < 0.5 and dist.max() < 1.5
+
+
+def test_build_is_deterministic(face):
+    from scenes.blender.face_builder import build_neutral_mesh
+
+    a, b = build_neutral_mesh(), build_neutral_mesh()
+    assert np.array_equal(a["verts"], b["verts"]) and np.array_equal(a["faces"], b["faces"])
+    v, f = face.neutral_mesh_head_mm()
+    assert np.allclose(v, a["verts"], atol=1e-4) and len(f) == len(a["faces"])
+
+
+# --------------------------------------------------------------------------- expressions
+
+
+@pytest.mark.parametrize("expr", EXPRESSIONS)
+def test_expression_moves_its_region_on_a_curved_path(face, expr):
+    path = _path(face, expr)
+    disp = np.linalg.norm(path[-1] - path[0], axis=1)
+    allowed = set().union(*(REGIONS[g] for g in ALLOWED[expr]))
+    strays = [LANDMARK_NAMES[k] for k in np.nonzero(disp > 1.0)[0] if k not in allowed]
+    assert not strays, f"{expr} moves {strays}"
+    own = list(REGIONS[OWN[expr]])
+    assert disp[own].max() > 3.0, disp[own].max()
+    k = int(np.argmax(disp))
+    assert k in allowed
+    dev = chord_deviation(path[:, k])
+    assert dev >= 0.10, f"{expr}: {LANDMARK_NAMES[k]} path deviates {dev:.3f} of its chord"
+    # it comes back
+    assert np.abs(_lm(face) - path[0]).max() < 1e-4
+
+
+@pytest.mark.parametrize("control,eyes", [("eyes_close", ("left", "right")), ("blink_left", ("left",)),
+                                          ("blink_right", ("right",))])
+def test_lids_meet_and_slide_over_the_eyeball(face, control, eyes):
+    lm0 = _lm(face)
+    lm = _lm(face, **{control: 1.0})
+    for side in ("left", "right"):
+        for a, b in LID_PAIRS[side]:
+            gap = np.linalg.norm(lm[K[a]] - lm[K[b]])
+            gap0 = np.linalg.norm(lm0[K[a]] - lm0[K[b]])
+            if side in eyes:
+                assert gap < 1.0 and gap0 > 6.0, (side, a, b, gap, gap0)
+            else:
+                assert abs(gap - gap0) < 0.05
+    # every skin vertex near an eyeball stays outside it, all along the closure
+    r_eye = face.eye_radius_mm
+    for a in np.linspace(0.0, 1.0, 6):
+        face.set_activations(ZERO)
+        face.set_activations({control: a})
+        V = face.skin_vertices_head_mm()
+        for sx in (32.0, -32.0):
+            d = np.linalg.norm(V - [sx, 0.0, 0.0], axis=1)
+            assert d[d < 20.0].min() > r_eye + 0.3
+
+
+def test_mixed_controls_compose(face):
+    n = _lm(face)
+    joy = _lm(face, joy=0.8) - n
+    blink = _lm(face, blink_left=1.0) - n
+    both = _lm(face, joy=0.8, blink_left=1.0) - n
+    mouth, upper_left = list(REGIONS["mouth"]), [K[43], K[44]]
+    assert np.abs(both[mouth] - joy[mouth]).max() < 0.3
+    assert np.abs(both[upper_left] - blink[upper_left]).max() < 0.5
+    assert np.linalg.norm(both[mouth], axis=1).max() > 3 and np.linalg.norm(both[upper_left], axis=1).min() > 3
+    # other controls keep their value when one is set
+    face.set_activations({"joy": 0.3})
+    face.set_activations({"anger": 0.2})
+    assert face.root["joy"] == pytest.approx(0.3) and face.root["anger"] == pytest.approx(0.2)
+    face.set_activations(ZERO)
+
+
+def test_keyframed_controls_animate_through_drivers(face, bpy_env):
+    bpy = bpy_env
+    scene = bpy.context.scene
+    assert not any(len(getattr(bpy.app.handlers, h)) for h in ("frame_change_pre", "frame_change_post",
+                                                                  "depsgraph_update_pre"))
+    ad = face.root.animation_data
+    assert ad is not None and len(ad.drivers) > 20
+    for k in EXPRESSIONS:  # the controls are float props in [0, 1]
+        ui = face.root.id_properties_ui(k).as_dict()
+        assert ui["min"] == 0.0 and ui["max"] == 1.0
+    apex = _lm(face, joy=1.0, blink_right=1.0)
+    neutral = _lm(face)
+    face.insert_keyframes(1, {"joy": 0.0, "blink_right": 0.0})
+    face.insert_keyframes(21, {"joy": 1.0, "blink_right": 1.0})
+    try:
+        scene.frame_set(21)
+        assert np.abs(face.landmarks_head_mm() - apex).max() < 1e-3
+        scene.frame_set(11)
+        mid = face.landmarks_head_mm()
+        c = LANDMARK_NAMES.index("mouth_left_corner")
+        assert 0.5 < np.linalg.norm(mid[c] - neutral[c]) < np.linalg.norm(apex[c] - neutral[c]) - 0.5
+        scene.frame_set(1)
+        assert np.abs(face.landmarks_head_mm() - neutral).max() < 1e-3
+    finally:
+        face.root.animation_data.action = None
+        face.set_activations(ZERO)
+        scene.frame_set(1)
+
+
+def test_bad_controls_raise(face):
+    with pytest.raises(ValueError, match="smile"):
+        face.set_activations({"smile": 0.5})
+    with pytest.raises(ValueError, match="joy"):
+        face.set_activations({"joy": 1.5})
+    with pytest.raises(ValueError, match="anger"):
+        face.set_activations({"anger": -0.1})
+    with pytest.raises(ValueError, match="sadness"):
+        face.insert_keyframes(3, {"sadness": float("nan")})
+    with pytest.raises(ValueError, match="blink_up"):
+        face.insert_keyframes(3, {"blink_up": 1.0})
+
+
+# --------------------------------------------------------------------------- bring your own face
+
+
+def _export_obj(face, path, with_uv=False):
+    verts, tris = face.neutral_mesh_head_mm()
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts / 1000.0]  # metres
+    if with_uv:
+        uv = (verts[:, :2] - verts[:, :2].min(0)) / np.ptp(verts[:, :2], axis=0)
+        lines += [f"vt {u:.6f} {v:.6f}" for u, v in uv]
+        lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in tris]
+    else:
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in tris]
+    path.write_text("\n".join(lines) + "\n")
+    return verts[face.lm68_vertex_indices] / 1000.0
+
+
+@pytest.fixture(scope="module")
+def exported(face, tmp_path_factory):
+    d = tmp_path_factory.mktemp("byof")
+    lm68_m = _export_obj(face, d / "head.obj")
+    _export_obj(face, d / "head_uv.obj", with_uv=True)
+    return d, lm68_m, face.lm68_vertex_indices.copy()
+
+
+def test_import_gets_a_working_rig(bpy_env, exported):
+    bpy = bpy_env
+    d, lm68_m, _ = exported
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    from scenes.blender.face_import import import_face
+
+    # the file is offset (its origin is not between the eyes): the rig finds the eye centres
+    obj = d / "head_offset.obj"
+    offset = np.array([0.004, 0.030, -0.010])
+    txt = (d / "head.obj").read_text().splitlines()
+    out = []
+    for line in txt:
+        if line.startswith("v "):
+            p = np.array(line.split()[1:], float) + offset
+            line = "v " + " ".join(f"{c:.6f}" for c in p)
+        out.append(line)
+    obj.write_text("\n".join(out) + "\n")
+    rig = import_face(obj, landmarks68=lm68_m + offset, scale_to_mm=1000.0)
+    try:
+        assert np.allclose(rig.origin_offset_mm, offset * 1000.0, atol=1.5)
+        lm0 = _lm(rig)
+        assert np.abs(lm0[:, 0][K[45]] + lm0[:, 0][K[36]]) < 1.0  # origin between the eyes
+        for expr in ("joy", "surprise", "blink_left", "anger"):
+            path = _path(rig, expr)
+            disp = np.linalg.norm(path[-1] - path[0], axis=1)
+            k = int(np.argmax(disp))
+            allowed = set().union(*(REGIONS[g] for g in ALLOWED[expr]))
+            assert disp.max() > 3.0 and k in allowed, expr
+            assert not [i for i in np.nonzero(disp > 1.0)[0] if i not in allowed], expr
+            assert chord_deviation(path[:, k]) >= 0.10, expr
+        lm = _lm(rig, blink_left=1.0)
+        for a, b in LID_PAIRS["left"]:
+            assert np.linalg.norm(lm[K[a]] - lm[K[b]]) < 1.0
+        for a, b in LID_PAIRS["right"]:
+            assert np.linalg.norm(lm[K[a]] - lm[K[b]]) > 6.0
+    finally:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def test_import_with_texture_and_vertex_indices(bpy_env, exported, tmp_path):
+    bpy = bpy_env
+    d, _, idx68 = exported
+    import cv2
+
+    tex = tmp_path / "skin.png"
+    cv2.imwrite(str(tex), np.full((64, 64, 3), (120, 150, 200), np.uint8))
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    from scenes.blender.face_import import import_face
+
+    rig = import_face(d / "head_uv.obj", texture_path=tex, landmarks68=idx68, scale_to_mm=1000.0,
+                      add_eyes=False)
+    try:
+        assert np.array_equal(rig.landmark_vertex_indices, idx68[list(IBUG68_INDICES)])
+        nodes = rig.skin.data.materials[0].node_tree.nodes
+        assert any(n.type == "TEX_IMAGE" and n.image is not None for n in nodes)
+        n0 = _lm(rig)
+        moved = _lm(rig, sadness=1.0) - n0
+        assert np.linalg.norm(moved[list(REGIONS["brows"])], axis=1).max() > 3.0
+    finally:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+
+
+def test_import_bad_inputs(bpy_env, exported, tmp_path):
+    d, lm68_m, _ = exported
+    from scenes.blender.face_import import import_face
+
+    with pytest.raises(FileNotFoundError, match="nope.obj"):
+        import_face(tmp_path / "nope.obj", landmarks68=lm68_m)
+    with pytest.raises(FileNotFoundError, match="missing.png"):
+        import_face(d / "head.obj", texture_path=tmp_path / "missing.png", landmarks68=lm68_m)
+    with pytest.raises(ValueError, match="landmarks68.*67"):
+        import_face(d / "head.obj", landmarks68=lm68_m[:67])
+    with pytest.raises(ValueError, match="landmarks68"):
+        import_face(d / "head.obj", landmarks68=None)
+    bad = tmp_path / "head.stl"
+    bad.write_text("solid x\nendsolid x\n")
+    with pytest.raises(ValueError, match="head.stl"):
+        import_face(bad, landmarks68=lm68_m)
+    with pytest.raises(ValueError, match="scale_to_mm"):
+        import_face(d / "head.obj", landmarks68=lm68_m, scale_to_mm=0.0)
