@@ -83,7 +83,7 @@ class CameraSpec:
 class LightSpec:
     type: str = "area"
     position_mm: tuple[float, float, float] = (300.0, -300.0, 0.0)
-    power_w: float = 60.0  # point/area: watts; sun: strength (W/m^2)
+    power_w: float = 20.0  # point/area: watts; sun: strength (W/m^2)
     size_mm: float = 300.0  # area: edge length; point: radius
     color: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
@@ -433,7 +433,7 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
             lights.append(LightSpec(
                 type=ls.string("type", "area", choices=LIGHT_TYPES),
                 position_mm=ls.vector("position_mm", 3, (300.0, -300.0, 0.0)),
-                power_w=ls.number("power_w", 60.0, ge=0),
+                power_w=ls.number("power_w", 20.0, ge=0),
                 size_mm=ls.number("size_mm", 300.0, gt=0),
                 color=ls.vector("color", 3, (1.0, 1.0, 1.0), ge=0),
             ))
@@ -519,8 +519,8 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
 
 
 DEFAULT_LIGHTS: tuple[LightSpec, ...] = (
-    LightSpec(type="area", position_mm=(350.0, -250.0, 50.0), power_w=60.0, size_mm=400.0),
-    LightSpec(type="area", position_mm=(-400.0, -100.0, 100.0), power_w=25.0, size_mm=500.0),
+    LightSpec(type="area", position_mm=(350.0, -250.0, 50.0), power_w=20.0, size_mm=400.0),
+    LightSpec(type="area", position_mm=(-400.0, -100.0, 100.0), power_w=8.0, size_mm=500.0),
 )
 
 

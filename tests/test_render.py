@@ -338,3 +338,49 @@ def test_contact_sheet_marks_visible_and_occluded(tmp_path):
     assert pick_frames(5) == [0, 1, 2, 3, 4] and pick_frames(100, 4) == [0, 33, 66, 99]
     with pytest.raises(InputError):
         contact_sheet([img], [])
+
+
+def test_occluded_by_triangles_depth_and_coverage():
+    from scenes.blender.render_job import occluded_by_triangles
+
+    # a 100 mm square (two triangles) at z = 500 in front of the camera
+    V = np.array([[-50.0, -50, 500], [50, -50, 500], [50, 50, 500], [-50, 50, 500]])
+    T = np.array([[0, 1, 2], [0, 2, 3]])
+    P = np.array([
+        [0.0, 0.0, 650],     # behind the square, on the axis: hidden
+        [100.0, 0.0, 650],   # ray at x = 100 * 500/650 = 77 mm at the square: passes beside
+        [60.0, 60.0, 650],   # ray at 46 mm on both axes: inside the square's corner: hidden
+        [0.0, 0.0, 400],     # in front of the square: visible
+        [10.0, 0.0, 500.3],  # on the square itself (within eps): visible
+        [0.0, 10.0, 501.0],  # 1 mm behind it: hidden
+    ])
+    np.testing.assert_array_equal(occluded_by_triangles(P, V, T), [True, False, True, False, False, True])
+    # a triangle behind the camera never occludes; no triangles -> nothing hidden
+    Vb = V * [1, 1, -1]
+    assert not occluded_by_triangles(P, Vb, T).any()
+    assert not occluded_by_triangles(P, V, np.zeros((0, 3), int)).any()
+    # many triangles: same answer as a brute-force Moller-Trumbore ray/triangle test
+    rng = np.random.default_rng(3)
+    import trimesh
+
+    m = trimesh.creation.icosphere(3)
+    Vs = np.asarray(m.vertices) * [70, 90, 80] + [0, 0, 650]
+    Ps = np.column_stack([rng.uniform(-60, 60, (40, 2)), rng.uniform(560, 740, 40)])
+    brute = np.zeros(len(Ps), bool)
+    for k, p in enumerate(Ps):
+        d = p / np.linalg.norm(p)
+        tri = Vs[np.asarray(m.faces)]
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        h = np.cross(d, e2)
+        a = np.einsum("ij,ij->i", e1, h)
+        ok = np.abs(a) > 1e-12
+        f = 1.0 / np.where(ok, a, 1)
+        s = -tri[:, 0]
+        u = f * np.einsum("ij,ij->i", s, h)
+        qv = np.cross(s, e1)
+        v = f * (qv @ d)
+        t = f * np.einsum("ij,ij->i", e2, qv)
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t * d[2] < p[2] - 0.5)
+        brute[k] = hit.any()
+    assert 5 < brute.sum() < 40
+    np.testing.assert_array_equal(occluded_by_triangles(Ps, Vs, np.asarray(m.faces)), brute)

@@ -42,7 +42,8 @@ T_CAM = np.zeros(3)
 QUALITY = {
     # samples, denoise, light bounces (max, diffuse, glossy)
     "preview": {"samples": 1, "denoise": False, "bounces": (2, 1, 1)},
-    "eval": {"samples": 12, "denoise": False, "bounces": (4, 2, 2)},
+    # 8 spp + fast OIDN (prefilter off): ~0.9 s at 640x480 vs ~1.4 s for 16 spp undenoised
+    "eval": {"samples": 8, "denoise": True, "bounces": (4, 2, 2)},
 }
 MARKER_SAMPLES = 16
 VISIBILITY_EPS_MM = 0.5  # a landmark is visible if nothing is hit before (distance - this)
@@ -170,6 +171,10 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool):
     c.samples = MARKER_SAMPLES if markers else q["samples"]
     c.use_adaptive_sampling = False
     c.use_denoising = bool(q["denoise"]) and not markers
+    if c.use_denoising:  # the default OIDN settings add ~3 s per frame
+        c.denoiser = "OPENIMAGEDENOISE"
+        c.denoising_prefilter = "NONE"
+        c.denoising_quality = "FAST"
     c.max_bounces, c.diffuse_bounces, c.glossy_bounces = q["bounces"]
     c.transmission_bounces = 2
     c.transparent_max_bounces = 4
@@ -318,9 +323,106 @@ def setup_markers(scene, radius_mm: float):
 # --------------------------------------------------------------------------- per frame
 
 
-def visibility(scene, depsgraph, X_world_m: np.ndarray, cam_pos_m: np.ndarray,
-               skip: set[str]) -> np.ndarray:
-    """(n,) bool: nothing (face, occluder) lies between the camera and each point."""
+def occluded_by_triangles(points_cam: np.ndarray, verts_cam: np.ndarray, tris: np.ndarray,
+                          eps_mm: float = VISIBILITY_EPS_MM) -> np.ndarray:
+    """(n,) bool: a triangle crosses the camera ray to each point more than ``eps_mm`` before it.
+
+    Pure numpy; camera at the origin, points and vertices in the camera frame (mm, z forward).
+    Triangles are projected to normalised image coordinates, candidate (point, triangle)
+    pairs are found by 2D bounding box and depth, and the hit depth is interpolated
+    perspective-correctly (``1/z`` is linear on the image).
+    """
+    P = np.asarray(points_cam, dtype=float)
+    V = np.asarray(verts_cam, dtype=float)
+    T = np.asarray(tris, dtype=np.int64)
+    out = np.zeros(len(P), bool)
+    if len(T) == 0:
+        return out
+    z = V[:, 2]
+    # elementwise minima: numpy's axis-1 reductions over 3 columns are ~10x slower
+    zmin = np.minimum(np.minimum(z[T[:, 0]], z[T[:, 1]]), z[T[:, 2]])
+    T = T[(zmin > 1e-6) & (zmin < P[:, 2].max() - eps_mm)]  # wholly in front, near enough
+    zmin = np.minimum(np.minimum(z[T[:, 0]], z[T[:, 1]]), z[T[:, 2]])
+    q = V[:, :2] / z[:, None]
+    pq = P[:, :2] / P[:, 2:3]
+    qa, qb, qc = q[T[:, 0]], q[T[:, 1]], q[T[:, 2]]
+    lo = np.minimum(np.minimum(qa, qb), qc)
+    hi = np.maximum(np.maximum(qa, qb), qc)
+    # candidate (point, triangle) pairs: points sorted by u, a u-range per triangle by bisection
+    order = np.argsort(pq[:, 0], kind="stable")
+    us = pq[order, 0]
+    first = np.searchsorted(us, lo[:, 0], side="left")
+    count = np.searchsorted(us, hi[:, 0], side="right") - first
+    jj = np.repeat(np.arange(len(T)), count)
+    if len(jj) == 0:
+        return out
+    starts = np.repeat(np.cumsum(count) - count, count)
+    ii = order[np.repeat(first, count) + np.arange(len(jj)) - starts]
+    keep = (lo[jj, 1] <= pq[ii, 1]) & (hi[jj, 1] >= pq[ii, 1])
+    ii, jj = ii[keep], jj[keep]
+    keep = zmin[jj] < P[ii, 2] - eps_mm
+    ii, jj = ii[keep], jj[keep]
+    if len(ii) == 0:
+        return out
+    a, b, c, p = qa[jj], qb[jj], qc[jj], pq[ii]
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    good = np.abs(den) > 1e-18
+    den = np.where(good, den, 1.0)
+    l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    l0 = 1.0 - l1 - l2
+    inside = good & (l0 >= 0) & (l1 >= 0) & (l2 >= 0)
+    zt = z[T[jj]]
+    z_hit = 1.0 / (l0 / zt[:, 0] + l1 / zt[:, 1] + l2 / zt[:, 2])
+    hit = inside & (z_hit < P[ii, 2] - eps_mm)
+    out[ii[hit]] = True
+    return out
+
+
+class OccluderGeometry:
+    """Evaluated triangles of the render objects, in the camera frame, refreshed per frame."""
+
+    def __init__(self, objects):
+        self.objects = [ob for ob in objects if ob is not None]
+        self._tris: dict[str, np.ndarray] = {}
+
+    def _mesh_arrays(self, ob, depsgraph):
+        ob_eval = ob.evaluated_get(depsgraph)
+        owned = ob.type != "MESH"
+        me = ob_eval.to_mesh() if owned else ob_eval.data
+        try:
+            n = len(me.vertices)
+            co = np.empty(n * 3, np.float32)
+            me.vertices.foreach_get("co", co)
+            tris = self._tris.get(ob.name)
+            if tris is None or (tris.size and tris.max() >= n):
+                me.calc_loop_triangles()
+                tris = np.empty(len(me.loop_triangles) * 3, np.int32)
+                me.loop_triangles.foreach_get("vertices", tris)
+                tris = tris.reshape(-1, 3)
+                self._tris[ob.name] = tris
+        finally:
+            if owned:
+                ob_eval.to_mesh_clear()
+        M = np.array(ob_eval.matrix_world)
+        return co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3], tris
+
+    def camera_frame(self, depsgraph, R_cam, t_cam):
+        verts, tris, base = [], [], 0
+        for ob in self.objects:
+            v, t = self._mesh_arrays(ob, depsgraph)
+            verts.append(v)
+            tris.append(t + base)
+            base += len(v)
+        V = cv.world_m_to_camera(np.concatenate(verts), R_cam, t_cam)
+        return V, np.concatenate(tris)
+
+
+def visibility_raycast(scene, depsgraph, X_world_m: np.ndarray, cam_pos_m: np.ndarray,
+                       skip: set[str]) -> np.ndarray:
+    """(n,) bool via ``scene.ray_cast`` against everything in the scene (the slow reference;
+    used to cross-check ``occluded_by_triangles`` on the first and last frames)."""
     from mathutils import Vector
 
     origin0 = Vector(cam_pos_m.tolist())
@@ -404,6 +506,9 @@ def run_job(args) -> None:
         frames_dir.mkdir(exist_ok=True)
     L2, L3c, L3h, VIS = [], [], [], []
     t_gt = t_render = 0.0
+    occ_geom = OccluderGeometry(list(rig.objects) + [occluder])
+    vis_disagree = 0
+    render_times: list[float] = []
     self_check_mm = 0.0
     for f in range(n_frames):
         t0 = time.perf_counter()
@@ -427,7 +532,11 @@ def run_job(args) -> None:
             for m, p in zip(markers, X_world):
                 m.location = p.tolist()
             depsgraph = bpy.context.evaluated_depsgraph_get()
-        vis = visibility(scene, depsgraph, X_world, cam_pos, marker_names)
+        V_occ, T_occ = occ_geom.camera_frame(depsgraph, R_CAM, T_CAM)
+        vis = ~occluded_by_triangles(X_cam, V_occ, T_occ)
+        if f == 0 or f == n_frames - 1:
+            ref = visibility_raycast(scene, depsgraph, X_world, cam_pos, marker_names)
+            vis_disagree += int(np.sum(ref != vis))
         L2.append(project(X_cam, K))
         L3c.append(X_cam)
         L3h.append(X_head)
@@ -437,7 +546,8 @@ def run_job(args) -> None:
         if render:
             scene.render.filepath = str(frames_dir / f"{f:05d}.png")
             bpy.ops.render.render(write_still=True)
-            t_render += time.perf_counter() - t1
+            render_times.append(time.perf_counter() - t1)
+            t_render += render_times[-1]
         emit("progress", f + 1, n_frames)
 
     verts, faces = rig.neutral_mesh_head_mm()
@@ -506,10 +616,12 @@ def run_job(args) -> None:
             "ground_truth_per_frame": t_gt / n_frames,
             "render_total": t_render,
             "render_per_frame": t_render / n_frames if render else None,
+            "render_frames": [round(x, 4) for x in render_times],
             "video_encode": t_video,
             "total": time.perf_counter() - t_start,
         },
         "self_check_max_mm": self_check_mm,
+        "visibility_raycast_disagreements": vis_disagree,  # numpy test vs scene.ray_cast, 2 frames
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     })
 

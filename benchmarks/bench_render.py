@@ -1,0 +1,63 @@
+"""Render speed: seconds per 640x480 frame (eval, preview), ground-truth-only frames/s, peak memory.
+
+Usage: ``.venv/bin/python benchmarks/bench_render.py`` (or via benchmarks/run_all.py).
+Renders the first few frames of scenes/test.toml in the Blender child process and reads the
+child's own timings from render.json (the first frame, which syncs the scene, is left out
+of the per-frame figures; the median of the rest is reported).
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from facemanifold.render import render_scene  # noqa: E402
+
+TEST_SPEC = ROOT / "scenes" / "test.toml"
+
+
+def _per_frame(info: dict) -> float:
+    times = info["timings_s"]["render_frames"]
+    return statistics.median(times[1:] if len(times) > 1 else times)
+
+
+def run(n_eval: int = 5, n_preview: int = 8) -> list[dict]:
+    rows, peaks = [], []
+    with tempfile.TemporaryDirectory(prefix="bench_render_") as tmp:
+        tmp = Path(tmp)
+        ev = render_scene(TEST_SPEC, tmp / "eval", quality="eval", max_frames=n_eval, progress=False).info
+        pv = render_scene(TEST_SPEC, tmp / "preview", quality="preview", max_frames=n_preview,
+                          progress=False).info
+        gt = render_scene(TEST_SPEC, tmp / "gt", gt_only=True, progress=False).info
+        for info in (ev, pv, gt):
+            peaks.append(info["peak_rss_mb"])
+    t_gt = gt["timings_s"]
+    rows += [
+        {"name": f"eval s/frame 640x480 ({ev['samples']} spp)", "value": round(_per_frame(ev), 3),
+         "unit": "s", "target": "<= 1.5"},
+        {"name": f"preview s/frame 640x480 ({pv['samples']} spp)", "value": round(_per_frame(pv), 3),
+         "unit": "s", "target": "<= 0.25"},
+        {"name": f"ground truth only ({gt['frames']} frames)",
+         "value": round(1.0 / t_gt["ground_truth_per_frame"], 1), "unit": "frames/s", "target": ">= 200"},
+        {"name": "gt-only wall incl. Blender start + writing", "value": round(t_gt["total"], 2),
+         "unit": "s", "target": None},
+        {"name": "setup (bpy reset + face + scene)", "value": round(t_gt["setup"], 2), "unit": "s",
+         "target": None},
+        {"name": "video encode per frame (eval run)",
+         "value": round(ev["timings_s"]["video_encode"] / ev["frames"], 4), "unit": "s", "target": None},
+        {"name": "child peak memory (ru_maxrss)", "value": round(max(peaks)), "unit": "MB", "target": None},
+    ]
+    return rows
+
+
+if __name__ == "__main__":
+    rows = run()
+    width = max(len(r["name"]) for r in rows)
+    print(f"{'figure':<{width}} {'value':>10} {'unit':<9} target")
+    for r in rows:
+        print(f"{r['name']:<{width}} {r['value']:>10} {r['unit']:<9} {r['target'] or ''}")
