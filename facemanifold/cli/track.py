@@ -1,0 +1,94 @@
+"""``facemanifold track``: 3-D face tracking and expression inference (paper Algorithm 3)
+from the video's pixels, the expression model, the neutral face mesh and the camera
+intrinsics; and ``facemanifold train-detectors``: the per-landmark detectors it needs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "track",
+        help="track head pose, 3-D landmarks and expressions in a video (Algorithm 3)",
+        description="Writes DIR/track.csv (OpenFace-style rows), DIR/track.json and "
+                    "DIR/overlay.mp4. Reads only the video's pixels plus the inputs below "
+                    "(never ground truth).",
+    )
+    p.add_argument("video", type=Path, help="video file (e.g. a render's video.mp4)")
+    p.add_argument("--model", required=True,
+                   help="expression model (.npz from `facemanifold train`), or 'none' for no prior")
+    p.add_argument("--detectors", type=Path, default=None,
+                   help="landmark detectors (.npz from `facemanifold train-detectors`; default: "
+                        "detectors.npz next to the model)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--face", type=Path, default=None,
+                   help="neutral face mesh (default: face.ply next to the video)")
+    cam = p.add_mutually_exclusive_group()
+    cam.add_argument("--camera", type=Path, default=None,
+                     help="camera.json with a 3x3 'K' (default: camera.json next to the video)")
+    cam.add_argument("--K", default=None, metavar="fx,fy,cx,cy", help="intrinsics in pixels")
+    cam.add_argument("--focal-px", type=float, default=None,
+                     help="focal length in pixels; principal point at the image centre")
+    p.add_argument("--max-frames", type=int, default=None, help="track only the first N frames")
+    p.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
+    p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.set_defaults(func=run)
+
+    q = sub.add_parser(
+        "train-detectors",
+        help="train the tracker's per-landmark detectors on rendered folders",
+        description="Reads RENDER_DIR/video.mp4 and RENDER_DIR/groundtruth.json (2-D landmarks, "
+                    "yaw, visibility) and writes the detectors as NPZ (no pickles).",
+    )
+    q.add_argument("render_dirs", nargs="+", type=Path, metavar="RENDER_DIR")
+    q.add_argument("--out", required=True, type=Path, help="detectors .npz to write")
+    q.add_argument("--method", choices=("linear", "boost"), default="linear",
+                   help="linear patch experts (default; measured better) or Real AdaBoost")
+    q.add_argument("--views", type=int, choices=(1, 3), default=3, help="yaw bins (default 3)")
+    q.add_argument("--max-frames", type=int, default=300,
+                   help="training frames in all (subsampled evenly; default %(default)s)")
+    q.set_defaults(func=run_train)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from facemanifold.errors import InputError
+    from facemanifold.tracking.run import open_video, parse_K, track_file
+
+    K = None
+    if args.K:
+        K = parse_K(args.K)
+    elif args.focal_px is not None:
+        if not args.focal_px > 0:
+            raise InputError(f"--focal-px must be > 0, got {args.focal_px}")
+        first, _ = open_video(args.video)
+        h, w = first.shape[:2]
+        K = np.array([[args.focal_px, 0, w / 2 - 0.5], [0, args.focal_px, h / 2 - 0.5], [0, 0, 1]])
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError(f"--max-frames must be >= 1, got {args.max_frames}")
+    detectors = args.detectors
+    if detectors is None:
+        if str(args.model).lower() == "none":
+            raise InputError("--detectors is required with --model none")
+        detectors = Path(args.model).parent / "detectors.npz"
+        if not detectors.is_file():
+            raise InputError(f"no detectors: {detectors} not found; pass --detectors")
+    summary = track_file(args.video, args.out, detectors=detectors, model=args.model,
+                         face=args.face, K=K, camera=args.camera, max_frames=args.max_frames,
+                         overlay=not args.no_overlay, progress=args.progress)
+    keys = ("n_frames", "success_rate", "lost_frames", "tracking_fps")
+    print(json.dumps({k: summary[k] for k in keys}))
+    return 0
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from facemanifold.tracking.run import train_detectors_from_renders
+
+    info = train_detectors_from_renders(args.render_dirs, args.out, method=args.method,
+                                        n_views=args.views, max_frames=args.max_frames)
+    print(json.dumps(info))
+    return 0
