@@ -37,14 +37,16 @@ def expression_like_curve(n: int, rng: np.random.Generator, noise: float = 0.002
     return points + noise * rng.normal(size=points.shape)
 
 
-def time_fit(n: int, repeats: int = 3) -> tuple[float, TensorVoting]:
+def time_fit(n: int, repeats: int = 3) -> tuple[float, float, TensorVoting]:
+    """Best wall-clock and CPU seconds of ``fit`` over ``repeats`` runs."""
     X = expression_like_curve(n, np.random.default_rng(n))
-    best = np.inf
+    best_wall = best_cpu = np.inf
     for _ in range(repeats):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         tv = TensorVoting().fit(X)
-        best = min(best, time.perf_counter() - start)
-    return best, tv
+        best_cpu = min(best_cpu, time.process_time() - cpu)
+        best_wall = min(best_wall, time.perf_counter() - wall)
+    return best_wall, best_cpu, tv
 
 
 def time_query(
@@ -60,14 +62,16 @@ def time_query(
     ) / np.sqrt(X.shape[1])
     for y in points[:50]:  # warm-up
         tv.query(y, dim=1)
-    times = np.empty(calls)
+    wall = np.empty(calls)
+    cpu = np.empty(calls)
     voters = np.empty(calls)
     for i, y in enumerate(points):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         result = tv.query(y, dim=1)
-        times[i] = time.perf_counter() - start
+        cpu[i] = time.thread_time() - start_cpu
+        wall[i] = time.perf_counter() - start
         voters[i] = result.n_voters[0]
-    return float(np.median(times) * 1e3), float(voters.mean())
+    return float(np.median(wall) * 1e3), float(np.median(cpu) * 1e3), float(voters.mean())
 
 
 def run() -> list[dict]:
@@ -75,22 +79,27 @@ def run() -> list[dict]:
     rows = []
     fitted = {}
     for n, target in FIT_TARGETS_S.items():
-        seconds, tv = time_fit(n, repeats=1 if n >= 2000 else 3)
+        wall, cpu, tv = time_fit(n, repeats=1 if n >= 2000 else 3)
         fitted[n] = tv
         rows.append(
-            {"name": f"fit n={n} D={AMBIENT}", "value": seconds, "unit": "s", "target": target}
+            {"name": f"fit n={n} D={AMBIENT}", "value": wall, "unit": "s", "target": target}
+        )
+        rows.append(
+            {
+                "name": f"fit n={n} D={AMBIENT} (CPU time)",
+                "value": cpu,
+                "unit": "s",
+                "target": target,
+            }
         )
     tv = fitted[500]
     default_voters = tv._max_voters
     for voters in (default_voters, 16):
-        ms, used = time_query(tv, max_voters=voters)
+        wall, cpu, used = time_query(tv, max_voters=voters)
+        name = f"query 1 point dim=1, max_voters={voters} ({used:.1f} used), n=500"
+        rows.append({"name": name, "value": wall, "unit": "ms", "target": QUERY_TARGET_MS})
         rows.append(
-            {
-                "name": f"query 1 point dim=1, max_voters={voters} (mean {used:.1f} used), n=500",
-                "value": ms,
-                "unit": "ms",
-                "target": QUERY_TARGET_MS,
-            }
+            {"name": name + " (CPU time)", "value": cpu, "unit": "ms", "target": QUERY_TARGET_MS}
         )
     tv._max_voters = default_voters
     return rows
@@ -102,7 +111,12 @@ def main() -> None:
         f"{os.cpu_count()} CPUs, python {platform.python_version()}, numpy {np.__version__}, "
         f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}"
     )
+    load_before = os.getloadavg()
     rows = run()
+    print(
+        "load average (1 min) before/after: "
+        f"{load_before[0]:.2f} / {os.getloadavg()[0]:.2f} (other jobs share these CPUs)"
+    )
     width = max(len(r["name"]) for r in rows)
     print(f"{'figure':<{width}}  {'value':>10}  unit  target  ok")
     for r in rows:

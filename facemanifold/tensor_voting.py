@@ -62,11 +62,16 @@ Fast high-dimensional path
 --------------------------
 Every vote is ``scalar * I`` plus a low-rank term living in the span of the offset
 ``v`` and the voter's tangent vectors, so the tensor accumulated at a receiver is
-``T = a I + U S U^T`` with ``U`` of ``r = m (d_voter + 1)`` columns for ``m`` voters.
-With the Gram matrix ``U^T U = L L^T`` (Cholesky), the nonzero eigenvalues of
-``U S U^T`` are those of the small ``r x r`` matrix ``L^T S L``; the remaining
-``D - r`` eigenvalues of ``T`` equal ``a``. When ``r >= D`` (low ambient dimension)
-the ``D x D`` tensor is formed and decomposed directly.
+``T = a I + U S U^T`` with ``U`` of ``r = m (d_voter + 1)`` columns for ``m`` voters
+(``S`` is block-diagonal and negative semi-definite: every eigenvalue of ``T`` is at
+most ``a``). With the Gram matrix ``U^T U = L L^T`` (Cholesky), the nonzero
+eigenvalues of ``U S U^T`` are those of the small ``r x r`` matrix ``L^T S L``; the
+remaining ``D - r`` eigenvalues of ``T`` equal ``a``. When ``r >= D`` (low ambient
+dimension) the ``D x D`` tensor is formed and decomposed directly. Per-voter
+quantities (tangent rows, component weights) are precomputed in ``fit``; queries
+find their voters by brute force (one matrix-vector product) up to a few thousand
+samples and with a KD-tree beyond. The matrices are small: pin BLAS to one thread
+(``OPENBLAS_NUM_THREADS=1``) for the lowest latency on shared CPUs.
 
 References
 ----------
@@ -94,6 +99,7 @@ DEFAULT_MAX_DIM = 8
 _TANGENT_TOL = 1e-9  # |v_n| / l below this: the receiver lies in the voter's tangent space
 _GRAM_JITTER = 1e-11  # keeps the Cholesky of a rank-deficient Gram matrix defined
 _BALL_CHUNK = 256
+_BRUTE_FORCE_MAX = 4000  # samples up to which queries find voters by brute force
 
 
 @dataclass(frozen=True)
@@ -237,6 +243,7 @@ class TensorVoting:
         self.sigma_ = float(sigma)
         self.max_dim_ = max_dim
         self._tree = tree
+        self._sq_norms = np.einsum("nd,nd->n", X, X) if n <= _BRUTE_FORCE_MAX else None
         self._max_voters = max_voters
         self._inv_sigma2 = 1.0 / sigma**2
 
@@ -311,13 +318,8 @@ class TensorVoting:
         eigenvalues = np.empty((m, q))
         vectors = np.empty((m, self.X_.shape[1], n_vec))
         n_voters = np.empty(m, dtype=int)
-        upper = self.radius * self.sigma_
-        k = self._max_voters
         for i in range(m):
-            dist, idx = self._tree.query(Y[i], k=k, distance_upper_bound=upper)
-            if k == 1:
-                dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-            vid = idx[dist <= upper]
+            vid = self._voters(Y[i])
             n_voters[i] = vid.size
             if vid.size == 0:
                 nearest = self._tree.query(Y[i])[1]
@@ -342,6 +344,21 @@ class TensorVoting:
         )
 
     # ------------------------------------------------------------- internals
+    def _voters(self, y: np.ndarray) -> np.ndarray:
+        """Indices of the ``max_voters`` nearest samples within ``radius * sigma``."""
+        k = self._max_voters
+        upper = self.radius * self.sigma_
+        if self._sq_norms is None:
+            dist, idx = self._tree.query(y, k=k, distance_upper_bound=upper)
+            return np.atleast_1d(idx)[np.atleast_1d(dist) <= upper]
+        # Brute force beats a KD-tree in high dimension for a few thousand samples.
+        d2 = self._sq_norms - 2.0 * (self.X_ @ y)
+        d2 += y @ y
+        if k < d2.size:
+            near = np.argpartition(d2, k - 1)[:k]
+            return near[d2[near] <= upper * upper]
+        return np.flatnonzero(d2 <= upper * upper)
+
     def _check_params(self, n_dim: int) -> None:
         if self.sigma is not None:
             if not np.isfinite(self.sigma) or self.sigma <= 0:
@@ -443,6 +460,9 @@ class TensorVoting:
         self._voter_weights = np.maximum(weights, 0.0)
         self._voter_basis = top
         self._voter_dims = ball_dims
+        rows = np.zeros((n, int(ball_dims.max()) + 1, n_dim))
+        rows[:, 1:] = top[:, :, : rows.shape[1] - 1].transpose(0, 2, 1)
+        self._voter_rows = rows
 
     def _receive(self, y, vid, q, n_vec):
         """Accumulate the oriented votes of samples ``vid`` at ``y`` (a zero tensor).
@@ -450,100 +470,110 @@ class TensorVoting:
         Returns the ``q`` smallest eigenvalues (ascending) and the eigenvectors of
         the ``n_vec`` smallest, (D, n_vec).
         """
-        X = self.X_
-        n_dim = X.shape[1]
-        t_max = int(self._voter_dims[vid].max())
-        m = vid.size
-        width = t_max + 1
-        offsets = y - X[vid]  # (m, D)
+        width = self._voter_dims[vid].max() + 1
+        rows = self._voter_rows[vid, :width]  # (m, width, D): [vhat, e_1 .. e_tmax]
+        g = self._voter_weights[vid, :width]  # (m, width): component weights g_t
+        offsets = y - self.X_[vid]
         l2 = np.einsum("md,md->m", offsets, offsets)
-        basis = self._voter_basis[vid, :, :t_max]  # (m, D, t_max)
-        g = self._voter_weights[vid, :width]  # (m, width)
-        proj = np.einsum("mdt,md->mt", basis, offsets)  # tangent coordinates of v
+        proj = np.matmul(rows[:, 1:], offsets[:, :, None])[:, :, 0]  # tangent coordinates
+        m = vid.size
         vt2 = np.zeros((m, width))
-        np.cumsum(proj * proj, axis=1, out=vt2[:, 1:])
-        vn2 = np.maximum(l2[:, None] - vt2, 0.0)
+        np.cumsum(proj * proj, axis=1, out=vt2[:, 1:])  # |v_t|^2 for component t
+        vn2 = l2[:, None] - vt2
+        np.maximum(vn2, 0.0, out=vn2)
         length = np.sqrt(l2)
-        safe_l2 = np.where(l2 > 0, l2, 1.0)
-        sin2 = vn2 / safe_l2[:, None]
-        oriented = sin2 > _TANGENT_TOL**2  # else: receiver in the voter's tangent space
+        safe_length = np.where(length > 0, length, 1.0)
+        sin_t = np.sqrt(vn2) / safe_length[:, None]
+        np.minimum(sin_t, 1.0, out=sin_t)
+        oriented = sin_t > _TANGENT_TOL  # else: receiver in the voter's tangent space
         w_flat = g * np.exp(-l2 * self._inv_sigma2)[:, None]
         a = w_flat.sum()
 
-        # Coefficients in the per-voter basis [vhat, e_1 .. e_tmax].
-        sin_t = np.sqrt(np.minimum(sin2, 1.0))
-        theta = np.arcsin(sin_t)
-        vn = np.sqrt(vn2)
-        vt = np.sqrt(vt2)
-        lower = _lower_mask(width)  # [t, k]: coefficient k used by component t
-        strict = lower.copy()
-        strict[:, 0] = False
+        # Coefficients of nhat and that in the basis [vhat, e_1 .. e_tmax].
+        lower, strict = _component_masks(width)
+        inv_vn = np.divide(
+            1.0, sin_t * safe_length[:, None], where=oriented, out=np.zeros_like(sin_t)
+        )
         head = np.empty((m, width))
         head[:, 0] = length
-        head[:, 1:] = -proj
-        inv_vn = np.where(oriented, 1.0 / np.where(vn > 0, vn, 1.0), 0.0)
-        nhat = head[:, None, :] * lower[None] * inv_vn[:, :, None]
-        tail = np.empty((m, width))
-        tail[:, 0] = 0.0
-        tail[:, 1:] = proj
+        np.negative(proj, out=head[:, 1:])
+        nhat = head[:, None, :] * lower * inv_vn[:, :, None]
+        theta = np.arcsin(sin_t)
+        vt = np.sqrt(vt2)
         curved = oriented & (theta <= np.pi / 4) & (vt > 0)
-        inv_vt = np.where(curved, 1.0 / np.where(vt > 0, vt, 1.0), 0.0)
-        that = tail[:, None, :] * strict[None] * inv_vt[:, :, None]
-        circle = np.cos(2 * theta)[:, :, None] * nhat - np.sin(2 * theta)[:, :, None] * that
-        safe_theta_l = np.where(
-            curved, theta * length[:, None] / np.where(sin_t > 0, sin_t, 1.0), 0.0
-        )
-        kappa_sigma2 = 4.0 * sin2 / safe_l2[:, None] * self.sigma_**2
-        w_curve = np.where(
-            curved,
-            g
-            * np.exp(-(safe_theta_l**2) * self._inv_sigma2 - self.curvature_penalty * kappa_sigma2),
-            0.0,
-        )
-        # Tangent column k is removed by every component t >= k: reverse cumulative sum.
-        diag_coef = np.cumsum(w_flat[:, ::-1], axis=1)[:, ::-1]
-        diag_coef[:, 0] = 0.0
-        blocks = -np.einsum("mt,mti,mtj->mij", w_flat, nhat, nhat)
-        blocks += np.einsum("mt,mti,mtj->mij", w_curve, circle, circle)
-        blocks[:, np.arange(width), np.arange(width)] -= diag_coef
+        vote_rows = [nhat * np.sqrt(w_flat)[:, :, None]]
+        if curved.any():
+            inv_vt = np.divide(1.0, vt, where=curved, out=np.zeros_like(vt))
+            tail = np.zeros((m, width))
+            tail[:, 1:] = proj
+            that = tail[:, None, :] * strict * inv_vt[:, :, None]
+            cos2 = 1.0 - 2.0 * sin_t * sin_t
+            sin2 = 2.0 * sin_t * np.sqrt(1.0 - sin_t * sin_t)
+            circle = cos2[:, :, None] * nhat - sin2[:, :, None] * that
+            arc_over_sigma2 = (
+                np.divide(theta, sin_t, where=curved, out=np.ones_like(sin_t)) ** 2
+                * (l2 * self._inv_sigma2)[:, None]
+            )
+            kappa_sigma2 = (
+                (4.0 * self.sigma_**2) * sin_t * sin_t / (safe_length * safe_length)[:, None]
+            )
+            w_curve = np.where(
+                curved, g * np.exp(-arc_over_sigma2 - self.curvature_penalty * kappa_sigma2), 0.0
+            )
+            curve_rows = circle * np.sqrt(w_curve)[:, :, None]
+            blocks = np.matmul(curve_rows.transpose(0, 2, 1), curve_rows)
+        else:
+            blocks = np.zeros((m, width, width))
+        blocks -= np.matmul(vote_rows[0].transpose(0, 2, 1), vote_rows[0])
+        # Tangent row k is removed by every component t >= k: reverse cumulative sum.
+        diag = np.cumsum(w_flat[:, :0:-1], axis=1)[:, ::-1]
+        blocks[:, _DIAG[width][0], _DIAG[width][1]] -= diag
 
-        unit = offsets / np.where(length > 0, length, 1.0)[:, None]
-        cols = np.empty((m, width, n_dim))
-        cols[:, 0] = unit
-        cols[:, 1:] = basis.transpose(0, 2, 1)
+        rows[:, 0] = offsets / safe_length[:, None]
         r = m * width
-        U = cols.reshape(r, n_dim)  # rows are the columns of U
+        U = rows.reshape(r, rows.shape[2])
+        n_dim = U.shape[1]
         if r < n_dim:
-            result = self._low_rank_eigen(U, blocks, a, q, n_vec, n_dim)
+            result = _low_rank_eigen(U, blocks, a, q, n_vec)
             if result is not None:
                 return result
         return _dense_eigen(U, blocks, a, q, n_vec)
 
-    @staticmethod
-    def _low_rank_eigen(U, blocks, a, q, n_vec, n_dim):
-        r = U.shape[0]
-        m, width, _ = blocks.shape
-        gram = U @ U.T
-        gram[np.diag_indices(r)] += _GRAM_JITTER
-        chol, info = lapack.dpotrf(gram, lower=1, clean=1)
-        if info != 0:
-            return None
-        s_chol = np.matmul(blocks, chol.reshape(m, width, r)).reshape(r, r)
-        small = chol.T @ s_chol  # L^T S L, same nonzero eigenvalues as U S U^T
-        n_small = min(q, r)
-        mu, z, _, _, info = lapack.dsyevr(small, compute_v=1, range="I", il=1, iu=n_small)
-        if info != 0:
-            return None
-        mu = mu[:n_small]
-        # The D - r eigenvalues outside span(U) are exactly a (mu = 0 here); when one
-        # of them is among the n_vec smallest its eigenvector lies outside span(U).
-        if n_vec > n_small or mu[n_vec - 1] >= -1e-12 * max(abs(a), 1.0):
-            return None
-        values = np.sort(np.concatenate([mu, np.zeros(min(q, n_dim - r))]))[:q] + a
-        coef, info = lapack.dtrtrs(chol, z[:, :n_vec], lower=1, trans=1)
-        vectors = U.T @ coef
-        vectors /= np.linalg.norm(vectors, axis=0)
-        return values, vectors
+
+def _low_rank_eigen(U, blocks, a, q, n_vec):
+    """Smallest eigenpairs of ``a I + U^T S U`` through the ``r x r`` problem ``L^T S L``.
+
+    ``U`` (r, D) holds the spanning vectors as rows, ``S`` is block-diagonal with
+    the per-voter ``blocks`` (m, w, w), ``U U^T = L L^T``. None when the dense
+    solve is needed (the Gram matrix is singular, or an eigenvector among the
+    ``n_vec`` smallest lies outside span(U)).
+    """
+    r, n_dim = U.shape
+    m, width, _ = blocks.shape
+    gram = U @ U.T
+    gram.flat[:: r + 1] += _GRAM_JITTER
+    chol, info = lapack.dpotrf(gram, lower=1, clean=1, overwrite_a=1)
+    if info != 0:
+        return None
+    small = chol.T @ np.matmul(blocks, chol.reshape(m, width, r)).reshape(r, r)
+    n_small = min(q, r)
+    if n_vec > n_small:
+        return None
+    mu, z, _, _, info = lapack.dsyevr(
+        small, compute_v=1, range="I", il=1, iu=n_small, overwrite_a=1
+    )
+    if info != 0 or mu[n_vec - 1] >= -1e-12 * max(abs(a), 1.0):
+        return None
+    mu = mu[:n_small]
+    # The D - r eigenvalues outside span(U) are exactly a (mu = 0 here).
+    if n_dim - r >= q:
+        values = a + np.minimum(mu, 0.0)
+    else:
+        values = np.sort(np.concatenate([mu, np.zeros(n_dim - r)]))[:q] + a
+    coef, info = lapack.dtrtrs(chol, z[:, :n_vec], lower=1, trans=1)
+    vectors = U.T @ coef
+    vectors /= np.sqrt(np.einsum("dk,dk->k", vectors, vectors))
+    return values, vectors
 
 
 def _dense_eigen(U, blocks, a, q, n_vec):
@@ -560,8 +590,21 @@ def _dense_eigen(U, blocks, a, q, n_vec):
 
 
 @functools.lru_cache(maxsize=64)
-def _lower_mask(width: int) -> np.ndarray:
-    return np.tri(width, dtype=bool)
+def _component_masks(width: int) -> tuple[np.ndarray, np.ndarray]:
+    """``[t, k]``: basis row ``k`` (0 = vhat, k >= 1 = e_k) enters component ``t``."""
+    lower = np.tri(width)
+    strict = lower.copy()
+    strict[:, 0] = 0.0
+    return lower, strict
+
+
+class _DiagIndex(dict):
+    def __missing__(self, width):
+        self[width] = (np.arange(1, width), np.arange(1, width))
+        return self[width]
+
+
+_DIAG = _DiagIndex()
 
 
 def _dimension_from_eigenvalues(eigenvalues: np.ndarray) -> np.ndarray:
