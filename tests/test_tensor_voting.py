@@ -148,10 +148,14 @@ def test_fast_accumulation_matches_dense_oracle(n, n_dim, max_dim, seed, monkeyp
             assert_same_subspace(result.tangents[i, :, :d], vectors[:, :d], atol=1e-6)
 
 
-def test_query_at_samples_reproduces_oriented_pass():
+@pytest.mark.parametrize("search", ["brute-force", "kd-tree"])
+def test_query_at_samples_reproduces_oriented_pass(search, monkeypatch):
+    if search == "kd-tree":
+        monkeypatch.setattr(sys.modules["facemanifold.tensor_voting"], "_BRUTE_FORCE_MAX", 0)
     rng = np.random.default_rng(3)
     X, _ = curve_in_high_dim(rng, 80, 20, noise=0.01)
     tv = TensorVoting().fit(X)
+    assert (tv._sq_norms is None) == (search == "kd-tree")
     result = tv.query(X[:10], dim=1)
     np.testing.assert_allclose(result.eigenvalues, tv.eigenvalues_[:10, :2], rtol=1e-9, atol=1e-12)
     assert_same_subspace(result.tangents[3], tv.tangents_at_samples(1)[3])
@@ -251,6 +255,12 @@ def test_query_shapes_and_dim_none():
     )
     far = tv.query(X[0] + 1e3)
     assert far.n_voters[0] == 0 and far.saliency[0] == 0.0
+
+
+def test_smallest_input_runs():
+    tv = TensorVoting().fit([[0.0, 0.0], [1.0, 0.1], [2.0, 0.0]])
+    assert tv.dimensions_.tolist() == [1, 1, 1]
+    assert tv.query([1.0, 0.0], dim=1).tangents.shape == (1, 2, 1)
 
 
 def test_functional_twin_and_attributes():
