@@ -103,13 +103,22 @@ def load_model(path: str | os.PathLike, *, prefer: str | None = None) -> Manifol
 
 
 def _metadata(path: str, arrays: dict) -> dict:
-    """JSON metadata: an array ``metadata_json``/``metadata`` in the NPZ or a sidecar ``.json``."""
-    for key in ("metadata_json", "metadata", "meta_json", "meta"):
-        if key in arrays and arrays[key].dtype.kind == "U":
-            try:
-                return json.loads(str(arrays[key].reshape(-1)[0]))
-            except (ValueError, IndexError):
-                pass
+    """JSON metadata: ``meta_json`` in the NPZ (UTF-8 bytes as a uint8 array, what
+    ``ExpressionModel.save`` writes, or a string array), else a sidecar ``.json``."""
+    for key in ("meta_json", "metadata_json", "metadata"):
+        a = arrays.get(key)
+        if a is None:
+            continue
+        try:
+            if a.dtype == np.uint8:
+                doc = json.loads(a.tobytes().decode("utf-8"))
+            elif a.dtype.kind == "U":
+                doc = json.loads(str(a.reshape(-1)[0]))
+            else:
+                continue
+        except (ValueError, IndexError, UnicodeDecodeError):
+            raise ModelFileError(f"{os.path.basename(path)}: {key} is not valid UTF-8 JSON") from None
+        return doc if isinstance(doc, dict) else {}
     for side in (os.path.splitext(path)[0] + ".json", path + ".json"):
         if os.path.isfile(side):
             try:
@@ -139,8 +148,17 @@ def _neutral(arrays: dict, meta: dict) -> np.ndarray | None:
     return None
 
 
+#: ``format`` in the metadata of ``ExpressionModel.save`` files.
+FORMAT = "facemanifold.expression_model"
+
+
 def _from_table(path: str, arrays: dict, meta: dict) -> ManifoldSource:
     name = os.path.basename(path)
+    if meta.get("format", FORMAT) != FORMAT:
+        raise ModelFileError(f"{name} is not a facemanifold expression model (format {meta.get('format')!r})")
+    names = meta.get("landmark_names")
+    if names is not None and list(names) != list(landmarks.LANDMARK_NAMES):
+        raise ModelFileError(f"{name}: its landmarks differ from the 42-landmark model of this add-on")
     exprs = _expressions(arrays, meta)
     tables: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
     for e in exprs:
@@ -172,6 +190,9 @@ def _from_table(path: str, arrays: dict, meta: dict) -> ManifoldSource:
 
     L_max = {e: float(arrays[f"L_max_{e}"]) if f"L_max_{e}" in arrays else float(tables[e][0][-1])
              for e in tables}
+    bad = [e for e, v in L_max.items() if not (np.isfinite(v) and v > 0)]
+    if bad:
+        raise ModelFileError(f"{name}: L_max of {', '.join(bad)} must be positive")
     src = ManifoldSource(path=path, backend="table", expressions=tuple(tables), L_max=L_max,
                          neutral_shape=_neutral(arrays, meta), _synth=synth)
     # a linear table's own knots make the baked blend exact; a Hermite table is curved between
