@@ -62,6 +62,7 @@ def run_figure4_demo(png_path: str | os.PathLike, seed: int = 0) -> str:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import PowerNorm
 
     X, true_tangent = figure4_samples(seed)
     n_in = true_tangent.shape[0]
@@ -77,8 +78,8 @@ def run_figure4_demo(png_path: str | os.PathLike, seed: int = 0) -> str:
     on_grid = tv.query(grid, dim=1)
     saliency = on_grid.saliency.reshape(GRID, GRID)
     grid_tangents = on_grid.tangents[:, :, 0]
-    coarse = (np.arange(GRID) % 3 == 0)[:, None] & (np.arange(GRID) % 3 == 0)[None, :]
-    salient = (on_grid.saliency > 0.25 * on_grid.saliency.max()) & coarse.ravel()
+    coarse = (np.arange(GRID) % 2 == 0)[:, None] & (np.arange(GRID) % 2 == 0)[None, :]
+    salient = (on_grid.saliency > 0.1 * on_grid.saliency.max()) & coarse.ravel()
 
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 6), constrained_layout=True)
     arrow = 0.03
@@ -109,9 +110,14 @@ def run_figure4_demo(png_path: str | os.PathLike, seed: int = 0) -> str:
     left.scatter(X[:, 0], X[:, 1], s=5, c="red", zorder=1)
     left.set_title(f"(a) Tangent directions: e_2 (median error on inliers {median_error:.1f} deg)")
     image = right.imshow(
-        saliency, origin="lower", extent=(0, 1, 0, 1), cmap="Blues", interpolation="bilinear"
+        saliency,
+        origin="lower",
+        extent=(0, 1, 0, 1),
+        cmap="Blues",
+        interpolation="bilinear",
+        norm=PowerNorm(gamma=0.5, vmin=0.0),  # shows how saliency falls off the curve
     )
-    right.scatter(X[:, 0], X[:, 1], s=3, c="red")
+    right.scatter(X[:, 0], X[:, 1], s=2, c="red")
     right.set_title(f"(b) Saliency values: lambda_1 - lambda_2 (ROC AUC {auc:.3f})")
     fig.colorbar(image, ax=right, shrink=0.8)
     for ax in (left, right):
