@@ -45,10 +45,17 @@ OCCLUDER_SHAPES = ("ellipsoid", "box")
 
 @dataclass(frozen=True)
 class FaceSpec:
+    """``builtin``: the procedural rigged face. ``imported``: an OBJ/PLY head mesh (head-frame
+    axes: x subject's left, y up, z out of the face) rigged from its 68 iBUG landmarks by
+    ``scenes.blender.face_import`` (same eight controls as the built-in face)."""
+
     asset: str = "builtin"  # "builtin" or "imported"
-    mesh: Path | None = None  # imported: mesh file (PLY/OBJ/...), head frame, mm
-    landmarks: Path | None = None  # imported: JSON {"vertex_indices": [42 ints]}
-    texture: Path | None = None  # imported: optional image (needs UVs in the mesh)
+    mesh: Path | None = None  # imported: .obj or .ply
+    landmarks: Path | None = None  # imported: JSON, see scenes/README.md
+    texture: Path | None = None  # imported: optional image for the mesh's UVs
+    scale_to_mm: float = 1.0  # imported: mesh units -> mm
+    add_eyes: bool = True  # imported: add eyeballs at the fitted eye centres
+    ibug68: tuple | None = None  # imported: 68 vertex indices (ints) or 68 points (mesh units)
 
 
 @dataclass(frozen=True)
@@ -366,6 +373,35 @@ def _check_key_frames(frames: list[int], path: str, n_frames: int) -> None:
                              f"({frames[i - 1]} then {f})")
 
 
+def _read_ibug68(path: Path) -> tuple:
+    """``{"ibug68_vertex_indices": [68 ints]}`` or ``{"ibug68_points": [[x, y, z] x 68]}``."""
+    import json
+
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"face.landmarks: {path} is not readable JSON ({exc})") from None
+    keys = ("ibug68_vertex_indices", "ibug68_points")
+    if not isinstance(doc, dict) or sum(k in doc for k in keys) != 1:
+        raise InputError(f"face.landmarks: {path.name} needs exactly one of {list(keys)}")
+    if "ibug68_vertex_indices" in doc:
+        v = doc["ibug68_vertex_indices"]
+        if (not isinstance(v, list) or len(v) != 68
+                or any(isinstance(i, bool) or not isinstance(i, int) or i < 0 for i in v)):
+            raise InputError(f"face.landmarks: ibug68_vertex_indices must be 68 non-negative "
+                             f"integers (got {len(v) if isinstance(v, list) else type(v).__name__})")
+        return tuple(v)
+    v = doc["ibug68_points"]
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        arr = np.zeros(0)
+    if arr.shape != (68, 3) or not np.all(np.isfinite(arr)):
+        raise InputError(f"face.landmarks: ibug68_points must be 68 finite [x, y, z] points "
+                         f"(got shape {arr.shape})")
+    return tuple(map(tuple, arr.tolist()))
+
+
 def _resolve(base: Path | None, value: str, field_name: str) -> Path:
     p = Path(value).expanduser()
     if not p.is_absolute() and base is not None:
@@ -396,11 +432,18 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
             if not fs.has(req):
                 raise InputError(f"face.{req}: required for an imported face")
         mesh = _resolve(base, fs.string("mesh"), "face.mesh")
+        if mesh.suffix.lower() not in (".obj", ".ply"):
+            raise InputError(f"face.mesh: {mesh.name} must be an .obj or .ply file")
         lms = _resolve(base, fs.string("landmarks"), "face.landmarks")
         tex = fs.string("texture")
         tex = _resolve(base, tex, "face.texture") if tex is not None else None
+        add_eyes = fs.get("add_eyes", True)
+        if not isinstance(add_eyes, bool):
+            raise InputError(f"face.add_eyes: must be true or false, got {add_eyes!r}")
+        scale = fs.number("scale_to_mm", 1.0, gt=0)
         fs.done()
-        face = FaceSpec(asset=asset, mesh=mesh, landmarks=lms, texture=tex)
+        face = FaceSpec(asset=asset, mesh=mesh, landmarks=lms, texture=tex, scale_to_mm=scale,
+                        add_eyes=add_eyes, ibug68=_read_ibug68(lms))
 
     # camera
     cs = _Section(top.get("camera", {}), "camera")
@@ -482,9 +525,6 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
         es.done()
         exprs.append(ExpressionKey(frame=frame, values=values))
     _check_key_frames([k.frame for k in exprs], "expressions", n_frames)
-    if face.asset == "imported" and any(v > 0 for k in exprs for v in k.values.values()):
-        raise InputError("expressions: an imported face has no expression rig; "
-                         "activations must all be 0")
 
     # occluder
     occluder = None

@@ -203,53 +203,56 @@ def test_visibility_self_occlusion_and_occluder(blender_home, tmp_path):
     assert gt.visible[1].sum() < 42 and gt.visible[2].sum() < 42
 
 
-def _write_imported_face(folder: Path, texture: str | None, garbage: bool = False) -> Path:
-    import trimesh
+def _write_imported_face(folder: Path, quick_out: Path, texture: str | None = None,
+                         garbage: bool = False) -> Path:
+    """An imported face: the built-in neutral mesh from a render's face.ply, its 68 iBUG
+    vertex indices from groundtruth.json."""
+    import shutil
 
-    m = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
-    v = np.asarray(m.vertices) * [75, 100, 90] + [0, -20, -50]
-    front = np.nonzero(v[:, 2] > 20)[0]
-    idx = front[np.argsort(-v[front, 2])][:L]
-    trimesh.Trimesh(v, m.faces, process=False).export(folder / "face.ply")
+    shutil.copy(quick_out / "face.ply", folder / "face.ply")
     if garbage:
-        (folder / "face.ply").write_bytes(b"this is not a mesh")
-    (folder / "lm.json").write_text(json.dumps({"vertex_indices": idx.tolist()}))
+        (folder / "face.ply").write_bytes(b"ply\nthis is not a mesh\n")
+    idx68 = json.loads((quick_out / "groundtruth.json").read_text())["face_ibug68_vertices"]
+    (folder / "lm.json").write_text(json.dumps({"ibug68_vertex_indices": idx68}))
     tex = f'texture = "{texture}"\n' if texture else ""
     return _spec(folder, "imported",
-                 f'frames = 2\n[face]\nasset = "imported"\nmesh = "face.ply"\nlandmarks = "lm.json"\n{tex}'
-                 "[camera]\nresolution = [160, 120]\n[[pose]]\nframe = 1\nyaw = 10\n")
+                 f'frames = 3\n[face]\nasset = "imported"\nmesh = "face.ply"\nlandmarks = "lm.json"\n{tex}'
+                 "[camera]\nresolution = [160, 120]\n[[pose]]\nframe = 1\nyaw = 10\n"
+                 "[[expressions]]\nframe = 0\n[[expressions]]\nframe = 2\nsurprise = 1\n")
 
 
 @pytest.mark.blender
-def test_imported_face_ground_truth(blender_home, tmp_path):
-    spec = _write_imported_face(tmp_path, None)
+def test_imported_face_ground_truth(quick, tmp_path):
+    out, _ = quick
+    spec = _write_imported_face(tmp_path, out)
     render_scene(spec, tmp_path / "out", gt_only=True, progress=False)
     gt = load_groundtruth(tmp_path / "out")
-    idx = json.loads((tmp_path / "lm.json").read_text())["vertex_indices"]
-    import trimesh
-
-    v = np.asarray(trimesh.load(tmp_path / "face.ply", process=False).vertices)
-    np.testing.assert_allclose(gt.landmarks_3d_head[1], v[idx], atol=1e-4)
+    ref = load_groundtruth(out)
+    # the same mesh, re-rigged: the same neutral landmarks up to the re-fitted eye centres
+    d = gt.neutral_shape - ref.neutral_shape
+    assert np.abs(d - d.mean(axis=0)).max() < 0.05 and np.abs(d.mean(axis=0)).max() < 2.0
     np.testing.assert_allclose(gt.head_R[1], euler_to_rotation(10, 0, 0), atol=1e-6)
+    assert np.abs(gt.landmarks_3d_head[2] - gt.neutral_shape).max() > 2.0  # surprise moves it
 
 
 @pytest.mark.blender
-def test_errors_are_clear_and_leave_no_partial_outputs(blender_home, tmp_path, monkeypatch):
+def test_errors_are_clear_and_leave_no_partial_outputs(quick, tmp_path, monkeypatch):
+    quick_out, _ = quick
     # malformed spec: refused before Blender starts, nothing created
     bad = _spec(tmp_path, "bad", "frames = 4\n[camera]\nfocal_mm = -1\n")
     with pytest.raises(InputError, match="camera.focal_mm: must be > 0"):
         render_scene(bad, tmp_path / "o1", progress=False)
     assert not (tmp_path / "o1").exists()
     # a missing texture for an imported face
-    spec = _write_imported_face(tmp_path, "skin.png")
+    spec = _write_imported_face(tmp_path, quick_out, "skin.png")
     with pytest.raises(InputError, match="face.texture: file not found"):
         render_scene(spec, tmp_path / "o2", progress=False)
     assert not (tmp_path / "o2").exists()
     # an unreadable mesh: found by the child; the out folder keeps only what was there
     (tmp_path / "o3").mkdir()
     (tmp_path / "o3" / "keep.txt").write_text("mine")
-    spec = _write_imported_face(tmp_path, None, garbage=True)
-    with pytest.raises(InputError, match="face.mesh: cannot read"):
+    spec = _write_imported_face(tmp_path, quick_out, garbage=True)
+    with pytest.raises(InputError, match="face.mesh: cannot import .*face.ply"):
         render_scene(spec, tmp_path / "o3", progress=False)
     assert [p.name for p in (tmp_path / "o3").iterdir()] == ["keep.txt"]
     # the child dies hard (as Blender does without EGL): RenderError naming the signal

@@ -212,18 +212,31 @@ def test_load_spec_file_errors(tmp_path):
         load_spec(bad)
 
 
-def test_imported_face_paths_resolve_and_missing_texture_is_named(tmp_path):
+def test_imported_face_paths_resolve_and_bad_inputs_are_named(tmp_path):
+    import json
+
     (tmp_path / "face.ply").write_text("ply\n")
-    (tmp_path / "lm.json").write_text("{}")
+    (tmp_path / "lm.json").write_text(json.dumps({"ibug68_vertex_indices": list(range(68))}))
     spec_file = tmp_path / "imp.toml"
-    spec_file.write_text('frames = 2\n[face]\nasset = "imported"\nmesh = "face.ply"\n'
-                         'landmarks = "lm.json"\n')
+    head = 'frames = 2\n[face]\nasset = "imported"\nmesh = "face.ply"\nlandmarks = "lm.json"\n'
+    spec_file.write_text(head + "scale_to_mm = 1000.0\n")
     spec = load_spec(spec_file)
     assert spec.face.mesh == tmp_path / "face.ply" and spec.face.texture is None
-    spec_file.write_text(spec_file.read_text() + 'texture = "skin.png"\n')
+    assert spec.face.ibug68 == tuple(range(68)) and spec.face.scale_to_mm == 1000.0
+    spec_file.write_text(head + 'texture = "skin.png"\n')
     with pytest.raises(InputError, match=r"face.texture: file not found: .*skin.png"):
         load_spec(spec_file)
-    spec_file.write_text('frames = 2\n[face]\nasset = "imported"\nmesh = "face.ply"\n'
-                         'landmarks = "lm.json"\n[[expressions]]\nframe = 0\njoy = 1\n')
-    with pytest.raises(InputError, match="imported face has no expression rig"):
+    spec_file.write_text(head.replace("face.ply", "face.stl"))
+    with pytest.raises(InputError, match=r"face.mesh: file not found"):
         load_spec(spec_file)
+    (tmp_path / "face.stl").write_text("solid\n")
+    with pytest.raises(InputError, match=r"face.mesh: face.stl must be an .obj or .ply"):
+        load_spec(spec_file)
+    for doc, msg in [({}, "exactly one of"), ({"ibug68_vertex_indices": [1, 2]}, "68 non-negative"),
+                     ({"ibug68_points": [[0, 0]] * 68}, "68 finite"), ("[", "not readable JSON")]:
+        (tmp_path / "lm.json").write_text(doc if isinstance(doc, str) else json.dumps(doc))
+        spec_file.write_text(head)
+        with pytest.raises(InputError, match=f"face.landmarks: .*{msg}"):
+            load_spec(spec_file)
+    (tmp_path / "lm.json").write_text(json.dumps({"ibug68_points": [[1.0, 2.0, 3.0]] * 68}))
+    assert load_spec(spec_file).face.ibug68[0] == (1.0, 2.0, 3.0)

@@ -16,7 +16,6 @@ at the origin looking along +Y, so world -> OpenCV camera is x = X, y = -Z, z = 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import shutil
@@ -54,86 +53,22 @@ def emit(kind: str, *parts) -> None:
     print(f"@@{kind} " + " ".join(str(p) for p in parts), flush=True)
 
 
-# --------------------------------------------------------------------------- imported face
-
-
-class ImportedFace:
-    """A static face mesh from a file (head frame, mm) with 42 landmark vertex indices.
-
-    Same interface as ``face_builder.FaceRig``; it has no expression rig.
-    """
-
-    def __init__(self, face_spec):
-        import bpy
-        import trimesh
-
-        try:
-            mesh = trimesh.load(face_spec.mesh, force="mesh", process=False)
-        except Exception as exc:  # noqa: BLE001 - any loader failure is a bad input file
-            raise InputError(f"face.mesh: cannot read {face_spec.mesh} ({exc})") from None
-        verts_mm = np.asarray(mesh.vertices, dtype=float)
-        faces = np.asarray(mesh.faces, dtype=np.int64)
-        if len(verts_mm) == 0 or len(faces) == 0:
-            raise InputError(f"face.mesh: {face_spec.mesh} has no triangles")
-        try:
-            doc = json.loads(Path(face_spec.landmarks).read_text(encoding="utf-8"))
-            idx = np.asarray(doc["vertex_indices"], dtype=np.int64)
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"face.landmarks: {face_spec.landmarks} needs "
-                             f'{{"vertex_indices": [42 ints]}} ({exc})') from None
-        if idx.shape != (N_LANDMARKS,) or idx.min() < 0 or idx.max() >= len(verts_mm):
-            raise InputError(f"face.landmarks: need {N_LANDMARKS} vertex indices in "
-                             f"[0, {len(verts_mm)}), got shape {idx.shape}")
-        self._verts_mm, self._faces = verts_mm, faces
-        self.landmark_vertex_indices = idx
-        local = cv.head_mm_to_root_local_m(verts_mm)
-        me = bpy.data.meshes.new("imported_face")
-        me.from_pydata(local.tolist(), [], faces.tolist())
-        me.update()
-        self.root = bpy.data.objects.new("face_root", None)
-        self.skin = bpy.data.objects.new("face_skin", me)
-        bpy.context.scene.collection.objects.link(self.root)
-        bpy.context.scene.collection.objects.link(self.skin)
-        self.skin.parent = self.root
-        self.objects = [self.skin]
-        mat = bpy.data.materials.new("imported_face")
-        mat.use_nodes = True
-        bsdf = mat.node_tree.nodes["Principled BSDF"]
-        bsdf.inputs["Base Color"].default_value = (0.75, 0.57, 0.47, 1.0)
-        if face_spec.texture is not None:
-            uv = getattr(mesh.visual, "uv", None)
-            if uv is None or len(uv) != len(verts_mm):
-                raise InputError(f"face.texture: {face_spec.mesh} has no per-vertex UVs")
-            try:
-                img = bpy.data.images.load(str(face_spec.texture), check_existing=False)
-                img.pixels[0]  # force the load now: a bad image fails here, not mid-render
-            except (RuntimeError, IndexError) as exc:
-                raise InputError(f"face.texture: cannot load image {face_spec.texture} ({exc})") from None
-            layer = me.uv_layers.new(name="UVMap")
-            loop_uv = np.asarray(uv, dtype=float)[[lp.vertex_index for lp in me.loops]]
-            layer.data.foreach_set("uv", loop_uv.astype(np.float32).ravel())
-            tex = mat.node_tree.nodes.new("ShaderNodeTexImage")
-            tex.image = img
-            mat.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
-        me.materials.append(mat)
-
-    def set_activations(self, values: dict) -> None:
-        if any(float(v) != 0.0 for v in values.values()):
-            raise InputError("expressions: an imported face has no expression rig")
-
-    def insert_keyframes(self, frame: int, values: dict) -> None:
-        self.set_activations(values)
-
-    def landmarks_head_mm(self, depsgraph=None) -> np.ndarray:
-        return self._verts_mm[self.landmark_vertex_indices].copy()
-
-    def neutral_mesh_head_mm(self):
-        return self._verts_mm.copy(), self._faces.copy()
-
-
 def build_face_rig(spec: SceneSpec):
+    """The built-in face, or an imported mesh rigged from its 68 landmarks (FaceRig either way)."""
     if spec.face.asset == "imported":
-        return ImportedFace(spec.face)
+        from scenes.blender.face_import import import_face
+
+        fs = spec.face
+        try:
+            return import_face(fs.mesh, texture_path=fs.texture, landmarks68=np.asarray(fs.ibug68),
+                               scale_to_mm=fs.scale_to_mm, add_eyes=fs.add_eyes)
+        except FileNotFoundError as exc:  # gone since the spec was checked
+            raise InputError(f"face: {exc}") from None
+        except RuntimeError as exc:  # a bpy importer operator refused the file
+            if not str(exc).startswith("Error:"):
+                raise
+            msg = str(exc).removeprefix("Error:").strip()
+            raise InputError(f"face.mesh: cannot import {fs.mesh} ({msg})") from None
     import importlib
 
     module = importlib.import_module(os.environ.get(FACE_MODULE_ENV) or "scenes.blender.face_builder")
@@ -552,6 +487,8 @@ def run_job(args) -> None:
 
     verts, faces = rig.neutral_mesh_head_mm()
     lm_idx = [int(i) for i in np.asarray(rig.landmark_vertex_indices)]
+    lm68 = getattr(rig, "lm68_vertex_indices", None)
+    lm68 = None if lm68 is None else [int(i) for i in np.asarray(lm68)]
     gt = GroundTruth(
         image_size=(spec.camera.width, spec.camera.height),
         fps=spec.fps,
@@ -573,11 +510,12 @@ def run_job(args) -> None:
             "world_frame": "Blender world in mm: X right, Y forward (depth), Z up; "
                            "camera at the origin looking along +Y",
             "face_landmark_vertices": lm_idx,
+            **({"face_ibug68_vertices": lm68} if lm68 is not None else {}),
             "scene": {"name": spec.name, "seed": spec.seed, "markers": bool(args.markers)},
         },
     )
     save_groundtruth(out / "groundtruth.json", gt)
-    write_face_ply(out / "face.ply", np.asarray(verts, float), np.asarray(faces), lm_idx)
+    write_face_ply(out / "face.ply", np.asarray(verts, float), np.asarray(faces), lm_idx, lm68)
 
     t_video = 0.0
     from facemanifold.viz.contact_sheet import pick_frames, write_contact_sheet
@@ -626,9 +564,10 @@ def run_job(args) -> None:
     })
 
 
-def write_face_ply(path: Path, verts_mm: np.ndarray, faces: np.ndarray, landmark_idx: list[int]) -> None:
+def write_face_ply(path: Path, verts_mm: np.ndarray, faces: np.ndarray, landmark_idx: list[int],
+                   ibug68_idx: list[int] | None = None) -> None:
     """Neutral mesh in head coordinates (mm); per-vertex ``landmark`` = position in the 42 or -1,
-    and a header comment listing the 42 vertex indices in landmark order."""
+    and header comments listing the 42 (and, if known, the 68 iBUG) vertex indices."""
     import trimesh
 
     from facemanifold.io.atomic import write_bytes
@@ -638,10 +577,12 @@ def write_face_ply(path: Path, verts_mm: np.ndarray, faces: np.ndarray, landmark
     lab[np.asarray(landmark_idx)] = np.arange(len(landmark_idx), dtype=np.int32)
     mesh.vertex_attributes["landmark"] = lab
     data = mesh.export(file_type="ply")
-    comment = ("comment facemanifold head frame mm; landmark_vertex_indices "
-               + " ".join(str(i) for i in landmark_idx) + "\n").encode("ascii")
+    lines = ["comment facemanifold face: head frame, mm",
+             "comment landmark_vertex_indices " + " ".join(str(i) for i in landmark_idx)]
+    if ibug68_idx is not None:
+        lines.append("comment ibug68_vertex_indices " + " ".join(str(i) for i in ibug68_idx))
     head, sep, rest = data.partition(b"\nelement vertex")
-    write_bytes(path, head + b"\n" + comment.rstrip(b"\n") + sep + rest)
+    write_bytes(path, head + b"\n" + "\n".join(lines).encode("ascii") + sep + rest)
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
