@@ -6,7 +6,11 @@ Training
 expression's training frames (n, 126), prepends the zero deformation (neutral,
 L = 0), and
 
-1. runs Tensor Voting on the samples: ``dimensions_`` (Table 1), ``sigma_``;
+1. runs Tensor Voting on the distinct samples (rendered sequences repeat shapes:
+   held apex and neutral frames, symmetric onset/offset; a repeated shape adds no
+   geometry but would multiply its votes): ``dimensions_`` (Table 1, one entry
+   per training sample, repeats share their representative's), ``sigma_``
+   (default :func:`scale_rule`);
 2. recovers the manifold coordinate ``L_`` (Training Tasks 1 and 2, eq. 4-5):
    the samples are linked by a minimum spanning tree grown from the neutral
    sample (each sample is reached from its nearest already-reached sample, the
@@ -65,6 +69,33 @@ def default_engine(**kwargs):
             "facemanifold.tensor_voting is not available; pass engine=... to ExpressionManifold"
         ) from exc
     return TensorVoting(**kwargs)
+
+
+def _distinct(X: np.ndarray, decimals: int = 9) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the distinct rows of X (first occurrences, in order) and, for every
+    row, the position of its distinct representative in that list."""
+    _, first, inverse = np.unique(np.round(X, decimals), axis=0, return_index=True,
+                                  return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[np.ravel(inverse)]
+
+
+def scale_rule(X: np.ndarray, k: int = 2) -> float:
+    """Default Tensor Voting scale of a 1-D manifold: the median over the (distinct)
+    samples of the distance to their ``k``-th nearest other sample (k = 2: a curve
+    sample's two neighbours along the curve)."""
+    X = np.asarray(X, dtype=float)
+    if len(X) < 2:
+        raise InputError("scale rule: need at least two distinct samples")
+    sq = np.einsum("nd,nd->n", X, X)
+    d = np.sqrt(np.maximum(sq[:, None] + sq[None] - 2 * X @ X.T, 0.0))
+    d.sort(axis=1)
+    sigma = float(np.median(d[:, min(k, len(X) - 1)]))
+    if not sigma > 0:
+        raise InputError("scale rule: the samples coincide; pass sigma explicitly")
+    return sigma
 
 
 def _check_X(X: np.ndarray, dim: int | None, name: str = "X") -> np.ndarray:
@@ -196,7 +227,11 @@ class ExpressionManifold:
     Parameters (keyword-only; ``__init__`` stores them and does nothing else)
     ----------
     sigma : float or None
-        Tensor Voting scale (mm); None lets the engine choose (its ``sigma_``).
+        Tensor Voting scale (mm). None: :func:`scale_rule` on the distinct samples
+        with ``sigma_k`` (the median distance to the ``sigma_k``-th nearest distinct
+        sample).
+    sigma_k : int
+        Neighbour rank of the default scale rule (2: the two curve neighbours).
     engine : callable or None
         ``engine(sigma=..., **tv_kwargs)`` returning a fitted-able Tensor Voting
         estimator with ``fit``, ``dimensions_``, ``sigma_`` and ``query``. Default:
@@ -210,6 +245,9 @@ class ExpressionManifold:
         fraction of the saliency at the current point (paper section 3.1).
     tol : float
         Convergence threshold of the traversals, relative to ``sigma_``.
+    finish : float
+        Algorithm 1 takes the whole remaining step ``L - L^k`` (alpha^k = 1) once it is
+        shorter than ``finish * sigma_`` (the tangent is accurate that close).
     max_iter : int
         Iteration cap of each traversal.
     tv_kwargs : dict or None
@@ -227,15 +265,19 @@ class ExpressionManifold:
     curve_ : Curve                 the Algorithm-1 table
     """
 
-    def __init__(self, *, sigma: float | None = None, engine: Callable | None = None,
+    def __init__(self, *, sigma: float | None = None, sigma_k: int = 2,
+                 engine: Callable | None = None,
                  n_curve: int = 101, alpha: float = 0.5, saliency_drop: float = 0.5,
-                 tol: float = 1e-3, max_iter: int = 60, tv_kwargs: dict | None = None) -> None:
+                 tol: float = 1e-3, finish: float = 0.1, max_iter: int = 60,
+                 tv_kwargs: dict | None = None) -> None:
         self.sigma = sigma
+        self.sigma_k = sigma_k
         self.engine = engine
         self.n_curve = n_curve
         self.alpha = alpha
         self.saliency_drop = saliency_drop
         self.tol = tol
+        self.finish = finish
         self.max_iter = max_iter
         self.tv_kwargs = tv_kwargs
 
@@ -253,7 +295,8 @@ class ExpressionManifold:
         """The fitted Tensor Voting estimator (refitted from ``samples_`` after a load)."""
         if getattr(self, "_tv", None) is None:
             self._check_fitted()
-            self._tv = self._make_engine(self.sigma_).fit(self.samples_)
+            distinct, _ = _distinct(self.samples_)
+            self._tv = self._make_engine(self.sigma_).fit(self.samples_[distinct])
         return self._tv
 
     def _vote(self, Y: np.ndarray, ref: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -277,8 +320,10 @@ class ExpressionManifold:
         # the neutral sample (L = 0) always comes first; samples_[1:] are the rows of X
         X = np.vstack([np.zeros((1, X.shape[1])), X])
         self.samples_ = X
-        self._tv = self._make_engine(self.sigma).fit(X)
-        self.dimensions_ = np.asarray(self._tv.dimensions_, dtype=int)
+        distinct, inverse = _distinct(X)
+        sigma = self.sigma if self.sigma is not None else scale_rule(X[distinct], self.sigma_k)
+        self._tv = self._make_engine(sigma).fit(X[distinct])
+        self.dimensions_ = np.asarray(self._tv.dimensions_, dtype=int)[inverse]
         self.sigma_ = float(self._tv.sigma_)
         self._fit_coordinates()
         self._fit_curve()
@@ -388,7 +433,11 @@ class ExpressionManifold:
             idx = np.flatnonzero(np.abs(L - Lk) >= eps)
             if idx.size == 0:
                 break
-            dL = np.clip(a[idx] * (L[idx] - Lk[idx]), -cap, cap)
+            rest = L[idx] - Lk[idx]
+            # alpha^k: the full remaining step once it is short (< finish * sigma), where the
+            # tangent is locally exact; alpha otherwise
+            ak = np.where(np.abs(rest) < self.finish * self.sigma_, np.minimum(1.0, 2 * a[idx]), a[idx])
+            dL = np.clip(ak * rest, -cap, cap)
             cand = Xk[idx] + dL[:, None] * Hk[idx]
             Hc, Sc = self._vote(cand, ref=Hk[idx])
             accept = (Sc >= self.saliency_drop * Sk[idx]) | (a[idx] < 1e-3)
