@@ -301,6 +301,18 @@ class TensorVoting:
         -------
         TensorVotingQuery
             ``saliency = lambda_{D-d} - lambda_{D-d+1}`` (unnormalised, eq. 3).
+
+        Notes
+        -----
+        Saliency is absolute, in units of the strength of a typical training sample
+        as a voter (ball-pass tensors are divided by their median ``lambda_1``): at
+        a well-sampled manifold point it is roughly the number of effective voters
+        times their own saliency; it falls as the point leaves the manifold (votes
+        lose weight with distance and curvature, and their normals stop agreeing)
+        and is 0 with no sample within ``radius * sigma``. Compare it with
+        ``saliency_`` (the training samples' values) to set a step-size threshold.
+        Tangent signs are arbitrary. Points are processed one at a time; with
+        ``dim`` given only ``dim + 1`` eigenvalues are computed (the fast path).
         """
         self._check_fitted()
         Y = np.asarray(Y, dtype=float)
