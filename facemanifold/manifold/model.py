@@ -367,6 +367,9 @@ class ExpressionModel:
         path = Path(path)
         if not path.is_file():
             raise FileFormatError(f"model file not found: {path}")
+        if not zipfile.is_zipfile(path):
+            raise FileFormatError(f"{path}: not an NPZ model file (not a zip archive; "
+                                  "foreign or truncated?)")
         try:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
@@ -385,6 +388,9 @@ class ExpressionModel:
     def _from_arrays(cls, arrays: dict, path: Path, *, engine=None) -> ExpressionModel:
         def bad(msg: str) -> FileFormatError:
             return FileFormatError(f"{path}: {msg}")
+
+        if not isinstance(arrays, dict) or not all(isinstance(v, np.ndarray) for v in arrays.values()):
+            raise bad("not an NPZ archive of arrays")
 
         if "meta_json" not in arrays:
             raise bad("no 'meta_json' entry: not a facemanifold model file")
