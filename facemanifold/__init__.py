@@ -18,10 +18,8 @@ __all__ = [
     "NotFittedError",
 ]
 
-try:  # the Tensor Voting engine (paper section 3)
-    from facemanifold.tensor_voting import TensorVoting, TensorVotingQuery, tensor_voting
+# The Tensor Voting engine (paper section 3). Its functional twin stays in its module,
+# ``facemanifold.tensor_voting.tensor_voting``, so the module name is not shadowed.
+from facemanifold.tensor_voting import TensorVoting, TensorVotingQuery  # noqa: E402
 
-    __all__ += ["TensorVoting", "TensorVotingQuery", "tensor_voting"]
-except ImportError as _exc:  # pragma: no cover - only while the module is being written
-    if "facemanifold.tensor_voting" not in str(_exc):
-        raise
+__all__ += ["TensorVoting", "TensorVotingQuery"]
