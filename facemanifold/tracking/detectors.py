@@ -80,12 +80,15 @@ def normalised_windows(region: np.ndarray, p: int) -> np.ndarray:
 
 @dataclass
 class Detections:
-    """points : (n, 2) image pixels; confidence : (n,) in [0, 1]; canonical_scale : float
-    (canonical pixels per image pixel)."""
+    """points : (n, 2) image pixels; confidence : (n,) in [0, 1] (detector response at the
+    chosen position); canonical_scale : float (canonical pixels per image pixel);
+    psr : (n,) peak-to-sidelobe ratio of the response over the search window (a flat or
+    noisy window gives ~2-3, a distinct landmark much more)."""
 
     points: np.ndarray
     confidence: np.ndarray
     canonical_scale: float
+    psr: np.ndarray | None = None
 
 
 class LandmarkDetectors:
@@ -327,6 +330,8 @@ class LandmarkDetectors:
             prior = np.exp(-0.5 * (ox**2 + oy**2) / prior_sigma**2)
         out = np.empty((n, 2))
         conf = np.empty(n)
+        psr = np.empty(n)
+        side_mask = np.ones((2 * rad + 1, 2 * rad + 1), bool)
         for i in range(n):
             region = cv2.getRectSubPix(canon, (side, side), (float(cpred[i, 0]), float(cpred[i, 1])))
             if self.method == "linear":
@@ -342,7 +347,15 @@ class LandmarkDetectors:
             dx, dy = _subpixel(score, xk, yk)
             out[i] = cpred[i] + (xk - rad + dx, yk - rad + dy)
             conf[i] = min(max(float(resp[yk, xk]), 0.0), 1.0)
-        return Detections(points=apply_affine(Minv, out), confidence=conf, canonical_scale=scale)
+            # peak-to-sidelobe ratio of the raw response (MOSSE, Bolme et al. 2010)
+            kr = int(np.argmax(resp))
+            yr, xr = divmod(kr, resp.shape[1])
+            side_mask[:] = True
+            side_mask[max(yr - 2, 0):yr + 3, max(xr - 2, 0):xr + 3] = False
+            lobe = resp[side_mask]
+            psr[i] = (float(resp[yr, xr]) - float(lobe.mean())) / (float(lobe.std()) + 1e-6)
+        return Detections(points=apply_affine(Minv, out), confidence=conf, canonical_scale=scale,
+                          psr=psr)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike) -> None:

@@ -96,7 +96,7 @@ def _fit_2d(image, u, detectors, radii):
     return u
 
 
-def _refine(image, u, detectors, surface, K, radii, tol_px=2.5):
+def _refine(image, u, detectors, surface, K, radii, tol_px=2.5, min_psr=0.0):
     """3-D stage: detections -> RANSAC PnP -> robust LM, alternating; None on failure.
 
     Returns ``(R, t, u, conf, score)``.
@@ -123,6 +123,9 @@ def _refine(image, u, detectors, surface, K, radii, tol_px=2.5):
         u = project_head(S0, R, t, K)
         vis = visibility_weights(surface.normals, S0, R, t)
     score = agreement(det.points, u, vis, tol_px / max(det.canonical_scale, 1e-6))
+    psr = float(np.median(det.psr[vis > 0])) if vis.any() else 0.0
+    if psr < min_psr:
+        score = 0.0
     return R, t, u, det.confidence, score
 
 
@@ -130,7 +133,7 @@ def initialise(image: np.ndarray, detectors: LandmarkDetectors, surface: FaceSur
                K: np.ndarray, *, yaw_hypotheses=(0.0, -25.0, 25.0),
                scale_hypotheses=(1.0, 0.8, 1.25), min_score: float = 0.5,
                prior_pose: tuple[np.ndarray, np.ndarray] | None = None,
-               box_width_ratio: float = 1.6) -> InitResult | None:
+               box_width_ratio: float = 1.6, min_psr: float = 0.0) -> InitResult | None:
     """Find the face and fit the neutral shape's pose; None when no face is found.
 
     Parameters
@@ -142,6 +145,8 @@ def initialise(image: np.ndarray, detectors: LandmarkDetectors, surface: FaceSur
         An extra hypothesis (the last pose before a loss of track).
     box_width_ratio : float
         Face-box width over the landmarks' projected width (Haar boxes are wider).
+    min_psr : float
+        Reject fits whose median detector peak-to-sidelobe ratio is lower.
     """
     S0 = surface.neutral_shape
     hyps: list[tuple[np.ndarray, np.ndarray]] = []
@@ -170,7 +175,7 @@ def initialise(image: np.ndarray, detectors: LandmarkDetectors, surface: FaceSur
         u = _fit_2d(image, u0, detectors, (int(round(2.5 * r)), 2 * r, r))
         if u is None:
             continue
-        res = _refine(image, u, detectors, surface, K, (r, r, r))
+        res = _refine(image, u, detectors, surface, K, (r, r, r), min_psr=min_psr)
         if res is not None and (best is None or res[4] > best[4]):
             best = res
         if best is not None and best[4] > 0.8:

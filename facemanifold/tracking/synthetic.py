@@ -235,3 +235,39 @@ def make_sequence(n_frames: int = 30, *, size=(320, 240), focal: float = 420.0,
         acts.append(a)
     return SyntheticSequence(np.array(frames), np.array(l2), np.array(l3), np.array(Rs),
                              np.array(ts), np.array(eul), np.array(acts), K, face)
+
+
+def write_render_dir(seq: SyntheticSequence, out, *, fps: float = 25.0, camera_json: bool = True):
+    """Write ``seq`` like a render folder: video.mp4, groundtruth.json, face.ply, camera.json."""
+    from pathlib import Path
+
+    from facemanifold.io.groundtruth import Camera, GroundTruth, save_groundtruth
+    from facemanifold.io.video import write_video
+    from facemanifold.landmarks import IBUG68_INDICES, LANDMARK_NAMES
+    from facemanifold.tracking.backproject import FaceSurface
+    from facemanifold.tracking.pose import visibility_weights
+    from facemanifold.tracking.run import write_camera
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    mesh = seq.face.mesh()
+    mesh.export(out / "face.ply")
+    surf = FaceSurface(mesh, seq.face.neutral_shape)
+    F = len(seq.frames)
+    vis = np.array([visibility_weights(surf.normals, seq.landmarks_3d_head[f], seq.R[f],
+                                       seq.t[f]) > 0 for f in range(F)])
+    h, w = seq.frames.shape[1:3]
+    gt = GroundTruth(
+        image_size=(w, h), fps=fps, camera=Camera(K=seq.K, R=np.eye(3), t=np.zeros(3)),
+        landmark_names=list(LANDMARK_NAMES), ibug68=list(IBUG68_INDICES),
+        expressions=list(EXPRESSIONS), neutral_shape=seq.face.neutral_shape,
+        frame_index=np.arange(F), landmarks_2d=seq.landmarks_2d,
+        landmarks_3d_camera=np.einsum("fij,fnj->fni", seq.R, seq.landmarks_3d_head) + seq.t[:, None],
+        landmarks_3d_head=seq.landmarks_3d_head, visible=vis, head_R=seq.R, head_t=seq.t,
+        euler_deg=seq.euler_deg, activations=seq.activations,
+    )
+    save_groundtruth(out / "groundtruth.json", gt)
+    write_video(out / "video.mp4", list(seq.frames), fps)
+    if camera_json:
+        write_camera(out / "camera.json", seq.K, (w, h))
+    return out

@@ -79,11 +79,15 @@ class TrackerConfig:
     search_radius: int | None = None  # canonical px; default: the detectors' train radius
     prior_sigma: float | None = 4.0
     min_agreement: float = 0.5
+    #: median peak-to-sidelobe ratio of the detectors below which the frame is lost
+    min_psr: float = 3.5
     agreement_px: float = 3.0
     min_visible: int = 10
     loss: str = "tukey"
     min_scale_px: float = 0.7
     pose_iter: int = 10
+    #: weight of the neutral-shape anchor in eq. 10 (see ``Tracker.step``); 0 disables it
+    anchor: float = 0.3
 
 
 @dataclass
@@ -194,7 +198,7 @@ class Tracker:
             self._add_time("rigid_pose", time.perf_counter() - tic)
         else:
             init = initialise(frame, self.detectors, self.surface, self.K,
-                              prior_pose=self._last_pose)
+                              prior_pose=self._last_pose, min_psr=cfg.min_psr)
             self._add_time("initialise", time.perf_counter() - tic)
             if init is None:
                 self._tracking = False
@@ -227,8 +231,18 @@ class Tracker:
             self._add_time("prior", time.perf_counter() - tic)
             tic = time.perf_counter()
             w = vis * np.maximum(det.confidence, 0.05)
+            # Eq. 10 with P_i = S0 + X^_i. Because X~ is the back-projection under the current
+            # theta, P_i reproduces u^ exactly wherever the prior leaves X~ unchanged, so with
+            # a weak (or no) prior the pose would only random-walk. A down-weighted copy of
+            # the correspondences with the neutral shape (S0, robustly: deformed landmarks
+            # become outliers) anchors the rigid motion.
+            P, pp, ww = S, det.points, w
+            if cfg.anchor > 0:
+                P = np.concatenate([S, S0])
+                pp = np.concatenate([det.points, det.points])
+                ww = np.concatenate([w, cfg.anchor * w])
             try:
-                pose = estimate_pose(S, det.points, self.K, R0=R, t0=t, weights=w,
+                pose = estimate_pose(P, pp, self.K, R0=R, t0=t, weights=ww,
                                      loss=cfg.loss, min_scale=cfg.min_scale_px, max_iter=cfg.pose_iter)
                 R, t = pose.R, pose.t
             except InputError:
@@ -243,9 +257,12 @@ class Tracker:
         vis = visibility_weights(self.surface.normals, S, R, t)
         score = agreement(det.points, u, vis, cfg.agreement_px) if det is not None else 0.0
         inside = (u[:, 0] >= 0) & (u[:, 0] <= W - 1) & (u[:, 1] >= 0) & (u[:, 1] <= H - 1)
-        success = (score >= cfg.min_agreement and vis.sum() >= cfg.min_visible
-                   and inside.mean() >= 0.9 and t[2] > 0)
+        psr = float(np.median(det.psr[vis > 0])) if det is not None and vis.any() else 0.0
+        self.last_psr = psr
+        success = (score >= cfg.min_agreement and psr >= cfg.min_psr
+                   and vis.sum() >= cfg.min_visible and inside.mean() >= 0.9 and t[2] > 0)
         conf = float(score * np.sum(det.confidence * vis) / max(vis.sum(), 1.0)) ** 0.5
+        conf *= min(psr / (2.0 * cfg.min_psr), 1.0)
         self._prev_gray = gray
         if success:
             self._tracking = True

@@ -1,0 +1,176 @@
+"""End-to-end: synthetic textured face sequences (ray cast with numpy/OpenCV), tracked by
+Algorithm 3 from pixels, with no prior and with a small fake (linear) prior; the CLI
+and its bad-input errors; the evaluation's metrics."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from facemanifold.cli import main
+from facemanifold.geometry import rotation_angle_deg
+from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.tracking.backproject import FaceSurface
+from facemanifold.tracking.detectors import LandmarkDetectors
+from facemanifold.tracking.synthetic import make_sequence, write_render_dir
+from facemanifold.tracking.tracker import Inference, NoPrior, Prior, Tracker
+
+
+class LinearPrior:
+    """Fake expression model: projection on the span of the synthetic expressions."""
+
+    expressions = EXPRESSIONS
+
+    def __init__(self, face):
+        S0 = face.neutral_shape
+        B = np.array([(face.shape({e: 1.0}) - S0).ravel() for e in EXPRESSIONS])
+        self.B = B
+        _, s, Vt = np.linalg.svd(B, full_matrices=False)
+        self.V = Vt[s > 1e-6]
+
+    def infer(self, X_tilde):
+        X_hat = self.V.T @ (self.V @ X_tilde)
+        coef, *_ = np.linalg.lstsq(self.B.T, X_hat, rcond=None)
+        L = np.clip(coef, 0, None)
+        post = np.exp(5 * L) / np.exp(5 * L).sum()
+        return Inference(X_hat=X_hat, posterior=post, L=L, L_scaled=L)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    train = make_sequence(20, seed=0, yaw_amp=25)
+    det = LandmarkDetectors().fit(train.frames, train.landmarks_2d, train.euler_deg[:, 0])
+    surf = FaceSurface(train.face.mesh(), train.face.neutral_shape)
+    test = make_sequence(16, seed=0, yaw_amp=20, phase=1.3, expressions=("surprise", "joy"))
+    return train, det, surf, test
+
+
+def _errors(res, seq):
+    ok = np.array([r.success for r in res])
+    e2 = np.array([np.linalg.norm(r.landmarks_2d - seq.landmarks_2d[i], axis=1)
+                   for i, r in enumerate(res) if r.success])
+    er = np.array([rotation_angle_deg(r.R, seq.R[i]) for i, r in enumerate(res) if r.success])
+    return ok, e2, er
+
+
+@pytest.mark.parametrize("prior", ["none", "linear"])
+def test_tracks_synthetic_sequence(setup, prior):
+    train, det, surf, test = setup
+    p = NoPrior() if prior == "none" else LinearPrior(train.face)
+    assert isinstance(p, Prior)
+    res = Tracker(det, surf, test.K, p).track(test.frames)
+    ok, e2, er = _errors(res, test)
+    assert ok.all()
+    assert e2.mean() < 0.8 and np.percentile(e2, 95) < 2.0
+    # no prior: the neutral-shape pose anchor is biased by strong expressions (brows +6 mm)
+    assert er.mean() < 2.0 and er.max() < 6.0
+    if prior == "linear":  # the prior tightens shape and pose
+        assert e2.mean() < 0.4 and er.mean() < 1.0
+        r = res[len(res) // 4]  # surprise apex
+        assert r.posterior.shape == (8,) and np.isclose(r.posterior.sum(), 1.0)
+        assert EXPRESSIONS[int(np.argmax(r.L))] == "surprise"
+
+
+def test_loss_and_recovery(setup):
+    train, det, surf, test = setup
+    frames = test.frames[:12].copy()
+    frames[5:8] = frames[0][:20, :20].mean()  # the face leaves: blank frames
+    res = Tracker(det, surf, test.K).track(frames)
+    ok = np.array([r.success for r in res])
+    assert ok[:5].all() and not ok[5:8].any() and ok[8:].all()
+    assert all(np.isnan(r.t).all() for r in res[5:8])
+    e = np.linalg.norm(res[9].landmarks_2d - test.landmarks_2d[9], axis=1)
+    assert e.mean() < 1.0  # re-initialised from pixels alone
+
+
+@pytest.fixture(scope="module")
+def render_dirs(tmp_path_factory, setup):
+    train, _, _, test = setup
+    root = tmp_path_factory.mktemp("renders")
+    write_render_dir(train, root / "train")
+    write_render_dir(test, root / "test")
+    return root
+
+
+def test_cli_track_and_evaluate(render_dirs, tmp_path, capsys):
+    det = tmp_path / "det.npz"
+    assert main(["train-detectors", str(render_dirs / "train"), "--out", str(det),
+                 "--max-frames", "20"]) == 0
+    out = tmp_path / "trk"
+    assert main(["track", str(render_dirs / "test" / "video.mp4"), "--model", "none",
+                 "--detectors", str(det), "--out", str(out)]) == 0
+    for f in ("track.csv", "track.json", "overlay.mp4"):
+        assert (out / f).is_file()
+    header = (out / "track.csv").read_text().splitlines()[0].split(",")
+    assert header[:4] == ["frame", "timestamp", "success", "confidence"]
+    assert "x_41" in header and "Z_41" in header and "p_surprise" in header and "L_joy" in header
+    meta = json.loads((out / "track.json").read_text())
+    assert meta["n_frames"] == 16 and meta["lost_frames"] == 0
+    ev = tmp_path / "eval"
+    assert main(["evaluate", "tracking", str(out), str(render_dirs / "test"), "--out", str(ev)]) == 0
+    m = json.loads((ev / "metrics.json").read_text())
+    assert m["success_rate"] == 1.0
+    assert m["landmarks_2d_px"]["mean"] < 1.0
+    assert m["rotation_deg"]["mean"] < 2.0
+    assert m["translation_mm"]["mean"] < 15.0
+    for f in ("ced.png", "errors_over_time.png", "expressions_over_time.png", "pose_over_time.png"):
+        assert (ev / f).is_file()
+
+
+def test_cli_bad_inputs(render_dirs, tmp_path, capsys):
+    test = render_dirs / "test"
+    det = tmp_path / "det.npz"
+    frames, l2d, S0 = _few(render_dirs)
+    d = LandmarkDetectors(n_views=1).fit(frames, l2d)
+    d.neutral_shape_ = S0  # the synthetic face.ply lists no landmark vertices
+    d.save(det)
+    out = tmp_path / "o"
+    base = ["--model", "none", "--detectors", str(det), "--out", str(out)]
+    # missing video
+    assert main(["track", str(tmp_path / "nope.mp4"), *base]) == 1
+    # unreadable / zero-frame video
+    (tmp_path / "bad.mp4").write_bytes(b"\x00" * 100)
+    assert main(["track", str(tmp_path / "bad.mp4"), *base]) == 1
+    (tmp_path / "empty.mp4").write_bytes(b"")
+    assert main(["track", str(tmp_path / "empty.mp4"), *base]) == 1
+    # no camera intrinsics
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "video.mp4").write_bytes((test / "video.mp4").read_bytes())
+    assert main(["track", str(tmp_path / "v" / "video.mp4"), *base,
+                 "--face", str(test / "face.ply")]) == 1
+    # mesh that does not belong to the landmarks (mismatch)
+    import trimesh
+
+    m = trimesh.load(test / "face.ply", process=False)
+    m.vertices[:, 2] += 25.0
+    m.export(tmp_path / "shifted.ply")
+    assert main(["track", str(test / "video.mp4"), *base, "--face", str(tmp_path / "shifted.ply")]) == 1
+    # bad --K and missing model
+    assert main(["track", str(test / "video.mp4"), *base, "--K", "1,2,3"]) == 1
+    assert main(["track", str(test / "video.mp4"), "--model", str(tmp_path / "m.npz"),
+                 "--detectors", str(det), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    for words in ("not found", "camera", "mismatch", "fx,fy,cx,cy"):
+        assert words in err
+    assert not out.exists()  # nothing written on bad input
+    # the face leaving the frame gives flagged frames, not a crash
+    assert main(["track", str(test / "video.mp4"), *base, "--K", "420,420,600,119.5"]) in (0, 1)
+
+
+def _few(render_dirs):
+    from facemanifold.io.groundtruth import load_groundtruth
+    from facemanifold.io.video import read_video
+
+    frames, _ = read_video(render_dirs / "train" / "video.mp4", max_frames=4)
+    gt = load_groundtruth(render_dirs / "train")
+    return frames, gt.landmarks_2d[:4], gt.neutral_shape
+
+
+def test_module_entry_point_help():
+    r = subprocess.run([sys.executable, "-m", "facemanifold", "track", "--help"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "--detectors" in r.stdout
