@@ -29,6 +29,25 @@ def table1_rows(model) -> list[dict]:
     return rows
 
 
+SENSITIVITY_FACTORS = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+
+
+def sigma_sensitivity(model, factors=SENSITIVITY_FACTORS) -> list[dict]:
+    """% of training samples voted 1-D when the scale is ``factor * sigma_`` (re-voted)."""
+    from facemanifold.manifold.expression_manifold import _distinct
+
+    rows = []
+    for e in EXPRESSIONS:
+        m = model.manifolds_[e]
+        distinct, inverse = _distinct(m.samples_)
+        for f in factors:
+            tv = m._make_engine(f * m.sigma_).fit(m.samples_[distinct])
+            dims = np.asarray(tv.dimensions_)[inverse]
+            rows.append({"expression": e, "sigma_factor": float(f), "sigma": float(f * m.sigma_),
+                         "percent_1d": float(100.0 * np.mean(dims == 1))})
+    return rows
+
+
 def format_table1(rows: list[dict]) -> str:
     lines = [f"{'expression':<12} {'n':>4} {'% 1-D':>7} {'paper':>6}"]
     for r in rows:
@@ -37,12 +56,19 @@ def format_table1(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def evaluate_dimensionality(model, out: Path) -> dict:
+def evaluate_dimensionality(model, out: Path, *, factors=SENSITIVITY_FACTORS) -> dict:
+    """Table 1 from the model's stored votes, and (``sensitivity``) the same share
+    re-voted at each multiple in ``factors`` of each manifold's sigma (none: skipped)."""
     out = Path(out)
     rows = table1_rows(model)
     write_csv(out / "dimensionality.csv", rows, COLUMNS)
     ok = all(r["percent_1d"] >= TARGET_PERCENT for r in rows)
-    summary = {"rows": rows, "target_percent": TARGET_PERCENT, "target_met": ok}
+    sens = sigma_sensitivity(model, factors) if factors else []
+    if sens:
+        write_csv(out / "dimensionality_sigma.csv", sens,
+                  ["expression", "sigma_factor", "sigma", "percent_1d"])
+    summary = {"rows": rows, "target_percent": TARGET_PERCENT, "target_met": ok,
+               "sigma_sensitivity": sens}
     write_json(out / "dimensionality.json", summary)
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 3.5))
@@ -55,6 +81,20 @@ def evaluate_dimensionality(model, out: Path) -> dict:
     ax.set_ylim(0, 105)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
+    if sens:
+        save_figure(fig, out / "dimensionality.png", dpi=110)
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        for e in EXPRESSIONS:
+            rr = [r for r in sens if r["expression"] == e]
+            ax.plot([r["sigma_factor"] for r in rr], [r["percent_1d"] for r in rr], marker="o",
+                    ms=3, label=e)
+        ax.axhline(TARGET_PERCENT, color="k", ls="--", lw=0.8)
+        ax.set_xlabel("sigma / default sigma")
+        ax.set_ylabel("% samples classified 1-D")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        save_figure(fig, out / "dimensionality_sigma.png", dpi=110)
+        return summary
     save_figure(fig, out / "dimensionality.png", dpi=110)
     return summary
 
@@ -65,12 +105,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("model", type=Path, help="model file from `facemanifold train`")
     p.add_argument("--out", type=Path, default=Path("eval_dimensionality"),
                    help="output folder (default: %(default)s)")
+    p.add_argument("--sigma-factors", type=float, nargs="*", default=list(SENSITIVITY_FACTORS),
+                   help="re-vote at these multiples of sigma for the sensitivity table "
+                   "(default: %(default)s; none to skip)")
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
-    summary = evaluate_dimensionality(load_model(args.model), args.out)
+    summary = evaluate_dimensionality(load_model(args.model), args.out, factors=args.sigma_factors)
     print(format_table1(summary["rows"]))
+    sens = summary["sigma_sensitivity"]
+    factors = sorted({r["sigma_factor"] for r in sens})
+    if sens:
+        print("sensitivity (% 1-D at sigma x " + ", ".join(f"{f:g}" for f in factors) + "):")
+    for e in EXPRESSIONS if sens else ():
+        vals = [r["percent_1d"] for r in sens if r["expression"] == e]
+        print(f"  {e:<12} " + " ".join(f"{v:5.1f}" for v in vals))
     print(f"target >= {TARGET_PERCENT:.0f}% for every expression: "
           f"{'met' if summary['target_met'] else 'NOT met'}; outputs in {args.out}")
     return 0

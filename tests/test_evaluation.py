@@ -1,0 +1,147 @@
+"""The CLI on small synthetic render folders: train, evaluate (dimensionality, denoise,
+recognition), synthesize; the tracked source."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+
+import numpy as np
+import pytest
+
+from facemanifold.cli import main
+from facemanifold.io.groundtruth import load_groundtruth
+from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.manifold.data import TRACK_COLUMNS, load_sequence
+from facemanifold.manifold.synthetic import synthetic_render
+
+
+@pytest.fixture(scope="module")
+def renders(tmp_path_factory):
+    root = tmp_path_factory.mktemp("renders")
+    train, test = [], []
+    for i, e in enumerate(EXPRESSIONS):
+        train.append(synthetic_render(root / "train" / e, e, n_frames=24, seed=i))
+        test.append(synthetic_render(root / "test" / e, e, n_frames=21, seed=50 + i,
+                                     onset=0.3, hold=0.1))
+    return root, train, test
+
+
+@pytest.fixture(scope="module")
+def trained_run(renders):
+    root, train, _ = renders
+    model = root / "model.npz"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["train", *map(str, train), "--out", str(model)]) == 0
+    return model, buf.getvalue()
+
+
+@pytest.fixture(scope="module")
+def trained(trained_run):
+    return trained_run[0]
+
+
+def _header(path):
+    with open(path, newline="") as fh:
+        return next(csv.reader(fh))
+
+
+def test_train_writes_model_and_prints_table1(trained_run):
+    trained, out = trained_run
+    assert trained.is_file()
+    assert "surprise" in out and "% 1-D" in out and "trained 8 manifolds" in out
+    from facemanifold.manifold.model import ExpressionModel
+
+    m = ExpressionModel.load(trained)
+    prov = m.provenance_
+    assert prov["source"] == "groundtruth" and len(prov["sequences"]["joy"]) == 1
+    assert all(v >= 0.9 for v in m.table1().values())
+    assert m.projection_.distance_mm == pytest.approx(650.0)
+
+
+def test_evaluate_dimensionality(trained, tmp_path):
+    args = ["evaluate", "dimensionality", str(trained), "--out", str(tmp_path),
+            "--sigma-factors", "1"]
+    assert main(args) == 0
+    for f in ("dimensionality.csv", "dimensionality.json", "dimensionality.png",
+              "dimensionality_sigma.csv", "dimensionality_sigma.png"):
+        assert (tmp_path / f).stat().st_size > 0
+    doc = json.loads((tmp_path / "dimensionality.json").read_text())
+    assert len(doc["rows"]) == 8 and doc["target_met"]
+    # re-voting at the model's own sigma reproduces the stored Table 1
+    same = {r["expression"]: r["percent_1d"] for r in doc["sigma_sensitivity"]
+            if r["sigma_factor"] == 1.0}
+    assert same == {r["expression"]: r["percent_1d"] for r in doc["rows"]}
+
+
+def test_evaluate_denoise(trained, renders, tmp_path):
+    _, train, test = renders
+    args = ["evaluate", "denoise", str(trained), *map(str, test), "--out", str(tmp_path),
+            "--noise-px", "0.5", "2", "5", "--repeats", "2", "--per-expression", "5"]
+    assert main(args) == 0
+    assert _header(tmp_path / "denoise.csv") == ["method", "noise", "mean_px", "max_px", "within_2px"]
+    doc = json.loads((tmp_path / "denoise.json").read_text())
+    assert doc["protocol"]["true_shapes"] == 40 and doc["protocol"]["noisy_samples_per_level"] == 80
+    methods = {r["method"] for r in doc["rows"]}
+    assert methods == {"Initial", "Tensor Voting", "NPCA 90%", "NPCA 85%", "NPCA 75%",
+                       "SPCA 90%", "SPCA 85%", "SPCA 75%"}
+    assert doc["targets"]["tv_best_from_second_level"]
+    assert (tmp_path / "denoise.png").stat().st_size > 0
+    # training folders are refused as held-out data
+    assert main(["evaluate", "denoise", str(trained), str(train[0]), "--out", str(tmp_path / "x")]) == 1
+
+
+def test_evaluate_recognition(trained, renders, tmp_path):
+    _, _, test = renders
+    assert main(["evaluate", "recognition", str(trained), *map(str, test), "--out", str(tmp_path)]) == 0
+    assert _header(tmp_path / "recognition.csv") == ["expression", "n_frames", "n_active",
+                                                     "accuracy", "spearman"]
+    doc = json.loads((tmp_path / "recognition.json").read_text())
+    assert doc["accuracy"] >= 0.95
+    assert all(r["spearman"] >= 0.98 for r in doc["rows"])
+    assert (tmp_path / "recognition.png").is_file()
+
+
+def test_synthesize(trained, tmp_path):
+    args = ["synthesize", str(trained), "--expression", "blink_left", "--frames", "7",
+            "--out", str(tmp_path)]
+    assert main(args) == 0
+    with np.load(tmp_path / "shapes.npz", allow_pickle=False) as z:
+        assert z["X"].shape == (7, 126) and z["S"].shape == (7, 42, 3)
+        assert np.allclose(z["X"][0], 0.0)
+        assert z["L_scaled"][-1] == 1.0
+    doc = json.loads((tmp_path / "shapes.json").read_text())
+    assert len(doc["frames"]) == 7 and doc["expression"] == "blink_left"
+    summary = json.loads((tmp_path / "synthesis.json").read_text())
+    assert summary["training_roundtrip_max_px"] < 0.5
+    assert (tmp_path / "strip.png").stat().st_size > 0
+
+
+def test_evaluate_without_subcommand_prints_help(capsys):
+    assert main(["evaluate"]) == 2
+    assert "dimensionality" in capsys.readouterr().out
+
+
+def test_tracked_source(renders, tmp_path, capsys):
+    root, train, _ = renders
+    # no track.csv: a clear error, exit code 1
+    assert main(["train", *map(str, train), "--source", "tracked", "--out", str(tmp_path / "m.npz")]) == 1
+    assert "track.csv" in capsys.readouterr().err
+    # a track.csv with the back-projected landmarks (here: the ground truth + noise)
+    gt = load_groundtruth(train[0])
+    S = gt.landmarks_3d_head + np.random.default_rng(0).normal(0, 0.05, gt.landmarks_3d_head.shape)
+    with open(train[0] / "track.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "success", *TRACK_COLUMNS])
+        for i in range(gt.n_frames):
+            w.writerow([i, int(i != 3), *S[i].ravel()])
+    seq = load_sequence(train[0], "tracked")
+    assert seq.X.shape == (gt.n_frames - 1, 126) and 3 not in seq.frames
+    assert np.abs(seq.X - np.delete(gt.deformations(), 3, axis=0)).max() < 0.5
+    (train[0] / "track.csv").write_text("frame,success,pose_Tx\n0,1,3\n")
+    with pytest.raises(Exception, match="lm3d_head_x_0"):
+        load_sequence(train[0], "tracked")
+    (train[0] / "track.csv").unlink()
