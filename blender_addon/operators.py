@@ -156,8 +156,11 @@ class FACEMANIFOLD_OT_import_track(bpy.types.Operator, ImportHelper):
 
     filename_ext = ".csv"
     filter_glob: StringProperty(default="*.csv", options={"HIDDEN"})
-    first_frame: IntProperty(name="First Frame", default=1,
-                             description="Blender frame of the track's frame 0")
+    first_frame: IntProperty(name="First Frame", default=0,
+                             description="Blender frame of the track's frame 0 (facemanifold "
+                                         "render keys video frame i at Blender frame i)")
+    activation: EnumProperty(name="Activations", items=track_io.ACTIVATION_MODES,
+                              default="WEIGHTED")
     pose: bpy.props.BoolProperty(name="Head Pose", default=True)
     expressions: bpy.props.BoolProperty(name="Expressions", default=True)
 
@@ -194,11 +197,12 @@ class FACEMANIFOLD_OT_import_track(bpy.types.Operator, ImportHelper):
                 target.matrix_world = Matrix(M.tolist()) @ rel_inv
                 prev = _key_transform(target, int(frames[i]), prev)
         if self.expressions:
+            acts = track_io.activations(tr, self.activation)
             for e in EXPRESSIONS:
-                if e not in tr["L"]:
+                if e not in acts:
                     continue
                 for i in ok:
-                    setattr(scene.facemanifold, e, float(tr["L"][e][i]))
+                    setattr(scene.facemanifold, e, float(acts[e][i]))
                     scene.keyframe_insert(data_path=f"facemanifold.{e}", frame=int(frames[i]))
         scene.frame_start = min(scene.frame_start, int(frames[ok].min()))
         scene.frame_end = max(scene.frame_end, int(frames[ok].max()))

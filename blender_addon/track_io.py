@@ -71,7 +71,44 @@ def read_track(path: str | os.PathLike) -> dict:
     success = flag("success") & np.all(np.isfinite(pose), axis=1)
     L = {e: np.clip(np.nan_to_num(num(f"L_{e}"), nan=0.0), 0.0, 1.0)
          for e in landmarks.EXPRESSIONS if f"L_{e}" in col}
-    return {"frame": frame.astype(np.int64), "success": success, "pose": pose, "L": L}
+    p = {e: np.clip(np.nan_to_num(num(f"p_{e}"), nan=0.0), 0.0, 1.0)
+         for e in landmarks.EXPRESSIONS if f"p_{e}" in col}
+    uv = None
+    if all(f"{c}_{i}" in col for c in "xy" for i in range(landmarks.N_LANDMARKS)):
+        uv = np.stack([np.column_stack([num(f"{c}_{i}") for i in range(landmarks.N_LANDMARKS)])
+                       for c in "xy"], axis=2)  # (n, 42, 2) the tracker's 2-D landmarks
+    return {"frame": frame.astype(np.int64), "success": success, "pose": pose, "L": L, "p": p,
+            "uv": uv}
+
+
+#: How track.csv's per-manifold results become the eight slider values.
+ACTIVATION_MODES = (
+    ("ALL", "All manifolds", "Every slider gets its manifold's L (L / L_max, clipped to [0, 1])"),
+    ("WEIGHTED", "Posterior-weighted", "Every slider gets P(c | X) L_c: the eq. 11 mixture, "
+     "linearised (a manifold the tracker rules out contributes nothing)"),
+    ("MAP", "Most probable", "Only the most probable expression's slider is set (to its L)"),
+)
+
+
+def activations(track: dict, mode: str = "WEIGHTED") -> dict:
+    """expression -> (n,) slider values in [0, 1] from a ``read_track`` result.
+
+    ``WEIGHTED`` (the default) reproduces the tracker's own shape estimate (eq. 11,
+    X_hat = sum_c P(c) f_c(L_c)) exactly where the posterior is one-hot and closely
+    elsewhere; ``ALL`` adds every manifold's projection and overshoots (the closed-loop
+    test in tests/test_addon.py measures both against the tracker's 2-D landmarks).
+    """
+    L = track["L"]
+    if mode == "ALL" or not track["p"]:
+        return {e: v.copy() for e, v in L.items()}
+    exprs = [e for e in L if e in track["p"]]
+    P = np.column_stack([track["p"][e] for e in exprs])
+    if mode == "WEIGHTED":
+        return {e: np.clip(P[:, k] * L[e], 0.0, 1.0) for k, e in enumerate(exprs)}
+    if mode == "MAP":
+        best = np.argmax(P, axis=1)
+        return {e: np.where(best == k, L[e], 0.0) for k, e in enumerate(exprs)}
+    raise ValueError(f"unknown activation mode {mode!r}")
 
 
 def mesh_matrix_world(pose6: np.ndarray, R_cam: np.ndarray, t_cam: np.ndarray,

@@ -77,8 +77,8 @@ def _project_imports(src: str, filename: str, package: str) -> tuple[set[str], s
                 except AddonBuildError:
                     continue  # a package or an attribute (from x import name)
                 proj.add(n)
-            elif top not in ("__future__",) and importlib.util.find_spec(top) is not None and not _stdlib(top):
-                third.add(top)
+            elif top != "__future__" and not _stdlib(top):
+                third.add(top)  # checked against ALLOWED_THIRD_PARTY by the caller
     return proj, third
 
 

@@ -327,7 +327,8 @@ def test_import_track_keys_pose_and_activations(scene, tmp_path):
     success = [True, True, False, True, True, True]
     track = write_track(tmp_path / "track.csv", poses, Ls, success)
     bpy.context.view_layer.objects.active = ob
-    assert bpy.ops.facemanifold.import_track(filepath=str(track), first_frame=1) == {"FINISHED"}
+    assert bpy.ops.facemanifold.import_track(filepath=str(track), first_frame=1,
+                                             activation="ALL") == {"FINISHED"}
     R_c, t_c = camera_extrinsics(np.array(cam.matrix_world))
     for k in (0, 1, 3, 5):
         sc.frame_set(k + 1)
@@ -348,6 +349,28 @@ def test_import_track_keys_pose_and_activations(scene, tmp_path):
     # the failed frame 2 carries no key of its own: the pose there is interpolated
     fcs = [fc for fc in _all_fcurves(ob) if fc.data_path == "location"]
     assert fcs and sorted(kp.co[0] for kp in fcs[0].keyframe_points) == [1, 2, 4, 5, 6]
+
+
+def test_activation_modes(tmp_path, addon):
+    from blender_addon import track_io
+    from facemanifold.landmarks import EXPRESSIONS
+
+    L = [np.linspace(0.1, 0.8, 8), np.full(8, 1.5)]
+    path = write_track(tmp_path / "t.csv", [[0, 0, 600, 3.1, 0, 0]] * 2, L, [1, 1])
+    text = path.read_text().splitlines()
+    cols = text[0].split(",")
+    rows = [r.split(",") for r in text[1:]]
+    for e in EXPRESSIONS:  # posterior: frame 0 one-hot on joy, frame 1 flat
+        rows[0][cols.index(f"p_{e}")] = "1" if e == "joy" else "0"
+    path.write_text("\n".join([text[0]] + [",".join(r) for r in rows]) + "\n")
+    tr = track_io.read_track(path)
+    a_all, a_w, a_map = (track_io.activations(tr, m) for m in ("ALL", "WEIGHTED", "MAP"))
+    j = EXPRESSIONS.index("joy")
+    assert a_all["joy"][0] == pytest.approx(L[0][j]) and a_all["anger"][1] == 1.0  # clipped
+    assert a_w["joy"][0] == pytest.approx(L[0][j]) and a_w["anger"][0] == 0.0
+    assert a_w["anger"][1] == pytest.approx(0.125)
+    assert a_map["joy"][0] == pytest.approx(L[0][j]) and sum(a_map[e][0] for e in EXPRESSIONS) == pytest.approx(L[0][j])
+    assert tr["uv"].shape == (2, 42, 2)
 
 
 def _all_fcurves(idb):
@@ -418,7 +441,8 @@ def test_errors_cancel_with_a_message_and_change_nothing(scene, tmp_path):
     before = _snapshot()
     for op, props in ((ops.FACEMANIFOLD_OT_load_model, {"filepath": str(model)}),
                       (ops.FACEMANIFOLD_OT_import_track, {"filepath": str(track), "first_frame": 1,
-                                                          "pose": False, "expressions": True}),
+                                                          "pose": False, "expressions": True,
+                                                          "activation": "ALL"}),
                       (ops.FACEMANIFOLD_OT_synthesize, {"expression": "joy", "frames": 11, "apex": 1.0})):
         res, rep = _run(op, ctx, **props)
         assert res == {"CANCELLED"} and "carries no face landmarks" in rep[0][1], op
@@ -435,10 +459,10 @@ def test_errors_cancel_with_a_message_and_change_nothing(scene, tmp_path):
         with pytest.raises(RuntimeError):
             bpy.ops.facemanifold.load_model(filepath=str(bad))
     res, rep = _run(ops.FACEMANIFOLD_OT_import_track, ctx, filepath=str(track), first_frame=1,
-                    pose=False, expressions=True)
+                    pose=False, expressions=True, activation="ALL")
     assert res == {"CANCELLED"} and "not a facemanifold track.csv" in rep[0][1]
     res, rep = _run(ops.FACEMANIFOLD_OT_import_track, ctx, filepath=str(track), first_frame=1,
-                    pose=True, expressions=True)
+                    pose=True, expressions=True, activation="ALL")
     assert res == {"CANCELLED"} and "no camera" in rep[0][1]
     assert _snapshot() == before
     got = head_mm(ob)[idx] - P[idx]
@@ -502,6 +526,136 @@ def test_panel_draws_with_a_stub_layout(scene):
     ops = {a[0] for n, a, k in calls if n == "operator"}
     assert ops == {"facemanifold.add_face", "facemanifold.load_model", "facemanifold.synthesize",
                    "facemanifold.import_track"}
+
+
+@pytest.fixture(scope="module")
+def real_model(tmp_path_factory):
+    """A small real ExpressionModel (Tensor Voting, Algorithm-1 tables) saved with its own
+    ``save``: the file format the add-on meets in practice."""
+    from facemanifold.manifold.model import ExpressionModel
+    from facemanifold.manifold.synthetic import neutral_face, training_set
+
+    ts = training_set(n_frames=14)
+    model = ExpressionModel(n_curve=41, n_perturb=1, n_components=1).fit(
+        {e: X for e, (X, _) in ts.items()}, S0=neutral_face())
+    return model, model.save(tmp_path_factory.mktemp("real") / "model.npz")
+
+
+@pytest.mark.parametrize("backend", ["auto", "table"])
+def test_builtin_face_follows_a_real_model(scene, real_model, backend, monkeypatch):
+    """Add Face + Load Model with an ExpressionModel file: through ``synthesize`` (venv) and
+    through the numpy-only table reader (stock Blender), landmarks follow Algorithm 1."""
+    import bpy
+
+    from blender_addon import bake, operators
+
+    monkeypatch.setenv("FACEMANIFOLD_ADDON_BACKEND", backend)
+    model, path = real_model
+    sc, _ = scene
+    assert bpy.ops.facemanifold.add_face() == {"FINISHED"}
+    skin = bpy.context.active_object
+    assert bake.landmark_indices(skin) is not None and bake.face_root(skin) is not skin
+    assert bpy.ops.facemanifold.load_model(filepath=str(path)) == {"FINISHED"}
+    assert operators.MODELS[str(path)].backend == ("facemanifold" if backend == "auto" else "table")
+    idx = bake.landmark_indices(skin)
+    P = bake.to_head(skin, bake.rest_local(skin))
+    worst = 0.0
+    for e in ("surprise", "eyes_close", "blink_right", "joy"):
+        knots = bake.knots_of(skin, e)
+        L_max = model.L_max[e]
+        for s in np.concatenate([knots[::4], 0.5 * (knots[:-1] + knots[1:])[1::4], [1.0]]):
+            setattr(sc.facemanifold, e, float(s))
+            Q = bake.to_head(skin, bake.evaluated_local(skin))
+            want = (model.synthesize(e, s * L_max) - model.synthesize(e, 0.0)).reshape(42, 3)
+            err = np.linalg.norm(Q[idx] - P[idx] - want, axis=1).max()
+            worst = max(worst, err)
+            assert err <= TOL_MM, (e, s, err)
+        d = np.linalg.norm(Q - P, axis=1)
+        assert d.max() <= 1.5 * np.linalg.norm(want, axis=1).max(), e
+        setattr(sc.facemanifold, e, 0.0)
+    print(f"built-in face, {backend}: worst landmark error {worst:.4f} mm")
+
+
+# --------------------------------------------------------------------------- closed loop
+def _cli(*args, cwd):
+    proc = subprocess.run([sys.executable, "-m", "facemanifold", *map(str, args)], cwd=cwd,
+                          capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+    assert proc.returncode == 0, (args, proc.stdout[-2000:], proc.stderr[-2000:])
+    return proc.stdout
+
+
+def _load_script(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_closed_loop_render_track_import(addon, tmp_path, monkeypatch):
+    """render quick.toml -> facemanifold track -> Import Track: the imported face, seen by
+    the scene camera, lands on the tracker's own 2-D landmarks (<= 2 px)."""
+    import bpy
+    from mathutils import Matrix
+
+    from blender_addon import track_io
+    from facemanifold.geometry import project
+    from facemanifold.io.groundtruth import load_groundtruth
+    from scenes.blender import conventions as cv
+    from scenes.blender.face_builder import build_face
+
+    monkeypatch.setenv("FACEMANIFOLD_ADDON_BACKEND", "auto")
+    _cli("render", REPO / "scenes" / "quick.toml", "--out", "R", "--no-progress", cwd=tmp_path)
+    _cli("train-detectors", "R", "--out", "det.npz", cwd=tmp_path)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    model, _ = _load_script("addon_stills").train_from_rig(build_face())
+    model.save(tmp_path / "model.npz")
+    gt = load_groundtruth(tmp_path / "R" / "groundtruth.json")
+    K = gt.camera.K
+    _cli("track", "R/video.mp4", "--model", "model.npz", "--detectors", "det.npz", "--out", "T",
+         "--no-overlay", "--K", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", cwd=tmp_path)
+    tr = track_io.read_track(tmp_path / "T" / "track.csv")
+    assert tr["success"].sum() >= 8
+
+    results = {}
+    for mode in ("ALL", "WEIGHTED", "MAP"):
+        bpy.ops.wm.read_homefile(use_empty=True)
+        sc = bpy.context.scene
+        W, H = gt.image_size
+        sc.render.resolution_x, sc.render.resolution_y = W, H
+        cam = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+        cam.data.sensor_fit, cam.data.sensor_width = "HORIZONTAL", 36.0
+        cam.data.lens = K[0, 0] * 36.0 / W
+        sc.collection.objects.link(cam)
+        sc.camera = cam
+        cam.matrix_world = Matrix(cv.camera_matrix_world(gt.camera.R, gt.camera.t).tolist())
+        assert bpy.ops.facemanifold.add_face() == {"FINISHED"}
+        skin = bpy.context.active_object
+        assert bpy.ops.facemanifold.load_model(filepath=str(tmp_path / "model.npz")) == {"FINISHED"}
+        assert bpy.ops.facemanifold.import_track(filepath=str(tmp_path / "T" / "track.csv"),
+                                                 first_frame=0, activation=mode) == {"FINISHED"}
+        R_c, t_c = cv.camera_extrinsics(np.array(cam.matrix_world))
+        idx = np.array(skin["facemanifold_landmarks"])
+        err_track, err_gt = [], []
+        for i in np.flatnonzero(tr["success"]):
+            f = int(tr["frame"][i])
+            sc.frame_set(f)
+            dg = bpy.context.evaluated_depsgraph_get()
+            ev = skin.evaluated_get(dg)
+            me = ev.to_mesh()
+            co = np.array([me.vertices[int(v)].co for v in idx])
+            Mw = np.array(ev.matrix_world)
+            ev.to_mesh_clear()
+            uv = project(((co @ Mw[:3, :3].T + Mw[:3, 3]) * 1000.0) @ R_c.T + t_c, K)
+            err_track.append(np.linalg.norm(uv - tr["uv"][i], axis=1).max())
+            err_gt.append(np.linalg.norm(uv - gt.landmarks_2d[f], axis=1).mean())
+        results[mode] = (max(err_track), float(np.mean(err_gt)))
+    print("closed loop (max px vs track.csv, mean px vs ground truth):", results)
+    assert results["WEIGHTED"][0] <= 2.0, results  # the operator's default
+    assert results["MAP"][0] <= 2.0, results
 
 
 # --------------------------------------------------------------------------- installed zip
