@@ -153,6 +153,7 @@ class SceneSpec:
     pose: tuple[PoseKey, ...]
     expressions: tuple[ExpressionKey, ...]
     occluder: OccluderSpec | None
+    samples: int | None = None  # overrides the quality preset's Cycles samples
     source: Path | None = None
     raw: dict = field(default_factory=dict, compare=False)
 
@@ -263,7 +264,7 @@ def interpolate_keys(key_frames, key_values, frames) -> np.ndarray:
 # --------------------------------------------------------------------------- validation
 
 _TOP_KEYS = {
-    "name", "fps", "frames", "seed", "quality", "face", "camera", "lights", "world",
+    "name", "fps", "frames", "seed", "quality", "samples", "face", "camera", "lights", "world",
     "lighting", "pose", "expressions", "occluder",
 }
 
@@ -420,6 +421,7 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
     n_frames = top.integer("frames", required=True, ge=1)
     seed = top.integer("seed", 0, ge=0)
     quality = top.string("quality", "preview", choices=QUALITIES)
+    samples = top.integer("samples", None, ge=1)
 
     # face
     fs = _Section(top.get("face", {}), "face")
@@ -554,7 +556,7 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
         name=spec_name, fps=fps, frames=n_frames, seed=seed, quality=quality,
         face=face, camera=camera, lights=tuple(lights), world=world, lighting=lighting,
         pose=tuple(pose), expressions=tuple(exprs), occluder=occluder,
-        source=source, raw=doc,
+        samples=samples, source=source, raw=doc,
     )
 
 

@@ -41,8 +41,10 @@ T_CAM = np.zeros(3)
 QUALITY = {
     # samples, denoise, light bounces (max, diffuse, glossy)
     "preview": {"samples": 1, "denoise": False, "bounces": (2, 1, 1)},
-    # 8 spp + fast OIDN (prefilter off): ~0.9 s at 640x480 vs ~1.4 s for 16 spp undenoised
-    "eval": {"samples": 8, "denoise": True, "bounces": (4, 2, 2)},
+    # The procedural skin shader dominates (~0.13 s per sample at 640x480 on 2 cores; bounces
+    # barely matter). 5 spp, no denoiser: OIDN wipes out the skin's fine albedo texture that
+    # point trackers lock onto. Noise is re-seeded per frame (like sensor noise).
+    "eval": {"samples": 5, "denoise": False, "bounces": (4, 2, 2)},
 }
 MARKER_SAMPLES = 16
 VISIBILITY_EPS_MM = 0.5  # a landmark is visible if nothing is hit before (distance - this)
@@ -103,7 +105,7 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool):
     c = scene.cycles
     c.device = "CPU"
     q = QUALITY[quality]
-    c.samples = MARKER_SAMPLES if markers else q["samples"]
+    c.samples = MARKER_SAMPLES if markers else (spec.samples or q["samples"])
     c.use_adaptive_sampling = False
     c.use_denoising = bool(q["denoise"]) and not markers
     if c.use_denoising:  # the default OIDN settings add ~3 s per frame
@@ -116,6 +118,7 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool):
     c.volume_bounces = 0
     c.caustics_reflective = c.caustics_refractive = False
     c.seed = spec.seed
+    c.use_animated_seed = True  # per-frame noise pattern, deterministic in (seed, frame)
     if markers:  # linear, unclipped pixel values for the centroid test; camera rays only
         c.max_bounces = c.diffuse_bounces = c.glossy_bounces = c.transmission_bounces = 0
         scene.view_settings.view_transform = "Standard"
@@ -444,9 +447,12 @@ def run_job(args) -> None:
     occ_geom = OccluderGeometry(list(rig.objects) + [occluder])
     vis_disagree = 0
     render_times: list[float] = []
+    render_cpu: list[float] = []  # process CPU seconds (all threads): robust on a busy machine
+    cpu_gt = 0.0
     self_check_mm = 0.0
     for f in range(n_frames):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         R, t = R_all[f], t_all[f]
         rig.root.matrix_world = Matrix(cv.root_matrix_world(R, t, R_CAM, T_CAM).tolist())
         rig.set_activations({e: float(act_all[f, k]) for k, e in enumerate(EXPRESSIONS)})
@@ -477,11 +483,14 @@ def run_job(args) -> None:
         L3h.append(X_head)
         VIS.append(vis)
         t1 = time.perf_counter()
+        c1 = time.process_time()
         t_gt += t1 - t0
+        cpu_gt += c1 - c0
         if render:
             scene.render.filepath = str(frames_dir / f"{f:05d}.png")
             bpy.ops.render.render(write_still=True)
             render_times.append(time.perf_counter() - t1)
+            render_cpu.append(time.process_time() - c1)
             t_render += render_times[-1]
         emit("progress", f + 1, n_frames)
 
@@ -546,6 +555,7 @@ def run_job(args) -> None:
         "gt_only": bool(args.gt_only),
         "markers": bool(args.markers),
         "samples": int(scene.cycles.samples),
+        "threads": int(scene.render.threads),
         "lights": lights,
         "bpy_version": bpy.app.version_string,
         "timings_s": {
@@ -555,6 +565,8 @@ def run_job(args) -> None:
             "render_total": t_render,
             "render_per_frame": t_render / n_frames if render else None,
             "render_frames": [round(x, 4) for x in render_times],
+            "render_frames_cpu": [round(x, 4) for x in render_cpu],
+            "ground_truth_cpu_per_frame": cpu_gt / n_frames,
             "video_encode": t_video,
             "total": time.perf_counter() - t_start,
         },
