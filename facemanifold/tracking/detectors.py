@@ -110,12 +110,18 @@ class LandmarkDetectors:
     view_yaw : float
     weak_count : int
         Boosting rounds (boost).
+    ref_rms : float or None
+        Size of the canonical frame: RMS distance (px) of the reference landmarks from their
+        centroid. Larger faces are warped down to it (an 11-px patch then covers the same
+        part of the face at any resolution); None keeps the median training size.
     """
 
     def __init__(self, *, method: str = "linear", patch_size: int = 11, train_radius: int = 6,
                  sigma: float = 1.0, ridge: float = 0.05, n_views: int = 3,
-                 view_yaw: float = 15.0, weak_count: int = 40, seed: int = 0):
+                 view_yaw: float = 15.0, weak_count: int = 40, ref_rms: float | None = 40.0,
+                 seed: int = 0):
         self.method = method
+        self.ref_rms = ref_rms
         self.patch_size = patch_size
         self.train_radius = train_radius
         self.sigma = sigma
@@ -172,7 +178,7 @@ class LandmarkDetectors:
             ref -= ref.mean(0)
             ref /= np.sqrt((ref**2).sum(1).mean())
         sizes = np.sqrt(((L - L.mean(1, keepdims=True)) ** 2).sum(2).mean(1))
-        ref *= float(np.median(sizes))
+        ref *= float(np.median(sizes)) if self.ref_rms is None else float(self.ref_rms)
         margin = self.patch_size // 2 + self.train_radius + 6
         ref = ref - ref.min(0) + margin
         self.ref_shape_ = ref
@@ -365,7 +371,8 @@ class LandmarkDetectors:
             format=np.array(FORMAT), version=np.array(VERSION), method=np.array(self.method),
             params=np.array([self.patch_size, self.train_radius, self.n_views, self.weak_count,
                              self.seed]),
-            fparams=np.array([self.sigma, self.ridge, self.view_yaw]),
+            fparams=np.array([self.sigma, self.ridge, self.view_yaw,
+                              np.nan if self.ref_rms is None else self.ref_rms]),
             ref_shape=self.ref_shape_, canvas_size=np.array(self.canvas_size_),
             weights=self.weights_, bias=self.bias_, gain=self.gain_, trained=self.trained_,
         )
@@ -398,9 +405,10 @@ class LandmarkDetectors:
             raise FileFormatError(f"{path}: not a facemanifold detectors file (version {VERSION})")
         try:
             ps, tr, nv, wc, seed = (int(x) for x in d["params"])
-            sigma, ridge, vy = (float(x) for x in d["fparams"])
+            sigma, ridge, vy, rr = (float(x) for x in d["fparams"])
             det = cls(method=str(d["method"]), patch_size=ps, train_radius=tr, sigma=sigma,
-                      ridge=ridge, n_views=nv, view_yaw=vy, weak_count=wc, seed=seed)
+                      ridge=ridge, n_views=nv, view_yaw=vy, weak_count=wc, seed=seed,
+                      ref_rms=None if np.isnan(rr) else rr)
             det._check_params()
             det.ref_shape_ = np.asarray(d["ref_shape"], float)
             det.canvas_size_ = tuple(int(x) for x in d["canvas_size"])
