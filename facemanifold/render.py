@@ -77,6 +77,12 @@ def render_scene(spec_path: str | os.PathLike, out: str | os.PathLike, *,
     if max_frames is not None and max_frames < 1:
         raise InputError(f"max_frames: must be >= 1, got {max_frames}")
     n_frames = spec.frames if max_frames is None else min(spec.frames, max_frames)
+    if python is None:
+        import importlib.util
+
+        if importlib.util.find_spec("bpy") is None:  # find_spec does not import Blender
+            raise RenderError("rendering needs the bpy module (Blender as a Python module): "
+                              "pip install -e '.[blender]'")
     out = Path(out)
     created = not out.exists()
     if out.exists() and not out.is_dir():

@@ -135,7 +135,12 @@ def test_defaults_and_camera_intrinsics():
     assert K[0, 0] == pytest.approx(50 / 36 * 640) and K[0, 2] == 319.5 and K[1, 2] == 239.5
     px = loads_spec(MINIMAL + "[camera]\nfocal_px = 800\nresolution = [320, 240]\n")
     assert px.camera.K()[0, 0] == 800 and px.camera.lens_mm == pytest.approx(800 * 36 / 320)
-    assert spec.with_quality("eval").quality == "eval"
+    assert spec.with_quality("eval").quality == "eval" and spec.samples is None
+    assert loads_spec("samples = 16\n" + MINIMAL).samples == 16
+    with pytest.raises(InputError, match="samples: must be >= 1"):
+        loads_spec("samples = 0\n" + MINIMAL)
+    with pytest.raises(InputError, match="quality: must be one of"):
+        spec.with_quality("draft")
 
 
 def test_seed_determines_light_jitter():
