@@ -26,7 +26,8 @@ def renders(tmp_path_factory):
         train.append(synthetic_render(root / "train" / e, e, n_frames=24, seed=i))
         test.append(synthetic_render(root / "test" / e, e, n_frames=21, seed=50 + i,
                                      onset=0.3, hold=0.1))
-    return root, train, test
+    mixed = synthetic_render(root / "mixed", {"joy": 1.0, "blink_left": 1.0}, n_frames=15, seed=99)
+    return root, train, test + [mixed]
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +103,8 @@ def test_evaluate_recognition(trained, renders, tmp_path):
     doc = json.loads((tmp_path / "recognition.json").read_text())
     assert doc["accuracy"] >= 0.95
     assert all(r["spearman"] >= 0.98 for r in doc["rows"])
+    assert doc["mixed_frames"]["n"] > 0  # joy + blink_left frames, scored separately
+    assert doc["mixed_frames"]["argmax_is_an_active_expression"] >= 0.9
     assert (tmp_path / "recognition.png").is_file()
 
 

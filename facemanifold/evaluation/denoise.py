@@ -2,8 +2,8 @@
 
 Protocol (section 5.1): 20 true shapes per expression (160) taken from held-out
 render folders, evenly spaced over each expression's frames whose own activation
-is at least ``min_activation`` (so neutral frames, where every method is exact,
-do not dilute the figures); each is perturbed 10 times (1600 noisy shapes per
+is at least ``min_activation`` and where no other expression is active (so neutral
+frames, where every method is exact, do not dilute the figures); each is perturbed 10 times (1600 noisy shapes per
 noise level) by isotropic 3-D Gaussian noise on every landmark coordinate with
 standard deviation ``sigma_mm = sigma_px / px_per_mm``, ``px_per_mm = focal /
 distance`` of the frontal 640 x 480 view (so the projected noise has ``sigma_px``
@@ -34,12 +34,21 @@ DEFAULT_NOISE_PX = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 TV = "Tensor Voting"
 
 
+def alone(A: np.ndarray, c: int, others_below: float = 0.02) -> np.ndarray:
+    """Frames (F,) where no expression other than ``c`` is active (>= ``others_below``)."""
+    rest = np.delete(A, c, axis=1)
+    return rest.max(axis=1) < others_below
+
+
 def select_truth(seqs, *, per_expression: int = 20, min_activation: float = 0.1
                  ) -> tuple[np.ndarray, list[str]]:
-    """(160, 126) true deformations and their expression labels from held-out sequences."""
+    """(8 x per_expression, 126) true deformations and their labels from held-out sequences:
+    per expression, frames where it is active (>= ``min_activation``) and alone, pooled over
+    the sequences and taken evenly spaced (so a multi-expression sequence such as
+    ``scenes/test.toml`` can serve as well as single-expression ones)."""
     X, labels = [], []
-    for e in EXPRESSIONS:
-        rows = [s.X[s.activation(e) >= min_activation] for s in seqs if s.expression == e]
+    for c, e in enumerate(EXPRESSIONS):
+        rows = [s.X[(s.activations[:, c] >= min_activation) & alone(s.activations, c)] for s in seqs]
         pool = np.vstack(rows) if rows else np.zeros((0, 126))
         if len(pool) == 0:
             raise InputError(f"denoise: no held-out frames of {e!r} with activation >= {min_activation}")

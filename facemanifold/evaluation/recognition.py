@@ -1,10 +1,12 @@
 """``facemanifold evaluate recognition``: expression label and activation level on held-out frames.
 
 - Accuracy: argmax of the eq. 9 posterior on held-out frames whose ground-truth
-  activation of their sequence's expression is >= 0.5 (target >= 95 %).
+  activation of one expression is >= 0.5 while no other is active (target >= 95 %).
 - Activation level: Spearman rank correlation between L of an expression's
-  manifold (Algorithm 2) and that expression's ground-truth activation over all
-  frames of its held-out sequences (target >= 0.98 per expression).
+  manifold (Algorithm 2) and that expression's ground-truth activation over the
+  held-out frames where no other expression is active (target >= 0.98 each), with
+  L / L_max quantised to ``L_RESOLUTION`` so that tied ground truth (held apex,
+  neutral frames) is not ranked by rounding noise.
 Optional ``noise_px`` perturbs the deformations first (3-D Gaussian, as denoise).
 """
 
@@ -17,41 +19,61 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from facemanifold.evaluation._common import load_model, pyplot, save_figure, write_csv, write_json
+from facemanifold.evaluation.denoise import alone
 from facemanifold.landmarks import EXPRESSIONS
 
 COLUMNS = ["expression", "n_frames", "n_active", "accuracy", "spearman"]
 ACC_TARGET, RHO_TARGET = 0.95, 0.98
+#: L_scaled is compared at this resolution (0.1 % of the training range) for Spearman.
+L_RESOLUTION = 1e-3
 
 
 def evaluate_recognition(model, seqs, out: Path, *, active: float = 0.5, noise_px: float = 0.0,
                          seed: int = 0) -> dict:
+    """Labels come from each frame's ground-truth activations, so single- and
+    multi-expression sequences both work: a frame counts for the accuracy of c when
+    c's activation is >= ``active`` and no other expression is active (< 0.02); frames
+    with two expressions >= ``active`` are scored separately (argmax among the active
+    ones). Spearman of c uses the frames where no other expression is active."""
     out = Path(out)
     rng = np.random.default_rng(seed)
     s_mm = noise_px / model.projection_.px_per_mm
-    per: dict[str, dict] = {e: {"L": [], "a": [], "hit": [], "conf": []} for e in EXPRESSIONS}
+    per: dict[str, dict] = {e: {"L": [], "a": [], "hit": []} for e in EXPRESSIONS}
     confusion = np.zeros((len(EXPRESSIONS), len(EXPRESSIONS)), dtype=int)
+    mixed_hits: list[np.ndarray] = []
     for s in seqs:
         X = s.X + (rng.normal(0.0, s_mm, s.X.shape) if s_mm > 0 else 0.0)
         inf = model.infer_batch(X, noise_mm=s_mm if s_mm > 0 else None)
-        c = EXPRESSIONS.index(s.expression)
-        a = s.activation()
-        d = per[s.expression]
-        d["L"].append(inf.L_scaled[:, c])
-        d["a"].append(a)
-        on = a >= active
-        pred = np.argmax(inf.posterior[on], axis=1)
-        d["hit"].append(pred == c)
-        np.add.at(confusion, (np.full(pred.shape, c), pred), 1)
+        A = s.activations
+        pred = np.argmax(inf.posterior, axis=1)
+        for c, e in enumerate(EXPRESSIONS):
+            only = alone(A, c)
+            if not np.any(only & (A[:, c] > 0)):
+                continue
+            d = per[e]
+            d["L"].append(inf.L_scaled[only, c])
+            d["a"].append(A[only, c])
+            on = only & (A[:, c] >= active)
+            d["hit"].append(pred[on] == c)
+            np.add.at(confusion, (np.full(int(on.sum()), c), pred[on]), 1)
+        n_on = (A >= active).sum(axis=1)
+        multi = n_on >= 2
+        if np.any(multi):
+            mixed_hits.append((A[multi] >= active)[np.arange(int(multi.sum())), pred[multi]])
     rows = []
     for e in EXPRESSIONS:
         d = per[e]
         if not d["L"]:
             continue
         L, a, hit = np.concatenate(d["L"]), np.concatenate(d["a"]), np.concatenate(d["hit"])
-        rho = float(spearmanr(L, a).statistic) if np.ptp(a) > 0 else float("nan")
+        # quantise L to the model's resolution: tied ground truth (held apex, neutral
+        # frames) would otherwise be ranked by the 1e-6 mm rounding of groundtruth.json
+        Lq = np.round(L / L_RESOLUTION) * L_RESOLUTION
+        rho = float(spearmanr(Lq, a).statistic) if np.ptp(a) > 0 else float("nan")
         rows.append({"expression": e, "n_frames": int(len(L)), "n_active": int(len(hit)),
                      "accuracy": float(hit.mean()) if len(hit) else float("nan"),
                      "spearman": rho, "_L": L, "_a": a})
+    mixed = np.concatenate(mixed_hits) if mixed_hits else np.zeros(0, bool)
     n_act = sum(r["n_active"] for r in rows)
     acc = float(sum(r["accuracy"] * r["n_active"] for r in rows if r["n_active"]) / max(n_act, 1))
     write_csv(out / "recognition.csv", rows, COLUMNS)
@@ -60,6 +82,8 @@ def evaluate_recognition(model, seqs, out: Path, *, active: float = 0.5, noise_p
         "noise_px": noise_px,
         "rows": [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows],
         "confusion": {"labels": list(EXPRESSIONS), "matrix": confusion.tolist()},
+        "mixed_frames": {"n": int(len(mixed)),
+                         "argmax_is_an_active_expression": float(mixed.mean()) if len(mixed) else None},
         "targets": {"accuracy": ACC_TARGET, "spearman": RHO_TARGET,
                     "accuracy_met": acc >= ACC_TARGET,
                     "spearman_met": all(r["spearman"] >= RHO_TARGET for r in rows)},
@@ -120,6 +144,10 @@ def _run(args: argparse.Namespace) -> int:
         rho = "n/a" if r["spearman"] is None else f"{r['spearman']:.4f}"
         print(f"{r['expression']:<12} {r['n_frames']:>6} {r['n_active']:>6} {acc:>6} {rho:>8}")
     t = s["targets"]
+    mx = s["mixed_frames"]
+    if mx["n"]:
+        print(f"frames with two active expressions: {mx['n']}, argmax is one of them in "
+              f"{100 * mx['argmax_is_an_active_expression']:.1f}%")
     print(f"accuracy {100 * s['accuracy']:.1f}% (target 95%: {'met' if t['accuracy_met'] else 'NOT met'}); "
           f"Spearman >= 0.98 everywhere: {'met' if t['spearman_met'] else 'NOT met'}; outputs in {args.out}")
     return 0
