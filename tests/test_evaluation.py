@@ -148,3 +148,14 @@ def test_tracked_source(renders, tmp_path, capsys):
     with pytest.raises(Exception, match="lm3d_head_x_0"):
         load_sequence(train[0], "tracked")
     (train[0] / "track.csv").unlink()
+
+
+def test_heldout_specs_are_valid_and_retimed(tmp_path):
+    from facemanifold.evaluation.heldout import N_FRAMES, write_heldout_specs
+    from facemanifold.scenespec import load_spec
+
+    paths = write_heldout_specs(tmp_path)
+    assert len(paths) == 8
+    for p in paths:
+        spec = load_spec(p)
+        assert spec.frames == N_FRAMES and spec.seed == 7
