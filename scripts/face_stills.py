@@ -62,9 +62,9 @@ def main(argv=None) -> int:
     cam = bpy.data.objects.new("cam", cam_data)
     scene.collection.objects.link(cam)
     scene.camera = cam
-    for name, loc, power, size in (("key", (0.5, -0.9, 0.5), 120.0, 0.4),
-                                   ("fill", (-0.7, -0.7, 0.1), 45.0, 0.6),
-                                   ("rim", (0.2, 0.8, 0.6), 40.0, 0.3)):
+    for name, loc, power, size in (("key", (0.5, -0.9, 0.5), 35.0, 0.4),
+                                   ("fill", (-0.7, -0.7, 0.1), 14.0, 0.6),
+                                   ("rim", (0.2, 0.8, 0.6), 15.0, 0.3)):
         ld = bpy.data.lights.new(name, "AREA")
         ld.energy = power
         ld.size = size

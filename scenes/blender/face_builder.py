@@ -40,9 +40,9 @@ EYE_X = 32.0  # eyeball centres at (+-EYE_X, 0, 0): 64 mm apart
 EYE_R = 12.0  # eyeball radius
 MARGIN_R = 12.6  # lid margins lie on this sphere about the eyeball centre
 LID_THICK = 1.4  # lid skin stands this far off the margin sphere
-C = np.array([0.0, -15.0, -80.0])  # star centre of the head surface
+C = np.array([0.0, -10.0, -78.0])  # star centre of the head surface
 # eye opening, in (dx, dy) about the eye centre, dx positive = lateral (towards the ear)
-EYE_INNER = (-10.6, -0.6)
+EYE_INNER = (-9.8, -0.6)
 EYE_OUTER = (11.6, 1.2)
 EYE_UPPER = 5.0  # upper lid arc height above the corner line
 EYE_LOWER = 3.7
@@ -148,10 +148,11 @@ def landmark_targets() -> dict:
 def _base_radius(d: np.ndarray) -> np.ndarray:
     """Skull + face mass: a superellipsoid about C with per-octant semi-axes."""
     dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-    ay = np.where(dy > 0, 128.0, 112.0)
-    az = np.where(dz > 0, 97.0, 95.0)
-    ax = 75.0 * (1.0 - 0.30 * smoothstep(-dy / 0.85)) * (1.0 - 0.08 * smoothstep(dy / 0.9))
-    p = 2.35
+    ay = np.where(dy > 0, 123.0, 106.0)
+    az = np.where(dz > 0, 95.0, 97.0)
+    ax = 78.0 * (1.0 - 0.20 * smoothstep(-dy / 0.9)) * (1.0 - 0.04 * smoothstep(dy / 0.9))
+    ax = ax * (1.0 - 0.06 * smoothstep(dz / 0.9))  # the face is a little narrower than the skull
+    p = 2.5 + 0.6 * smoothstep(dy / 0.6)  # a broader, rounder crown
     s = np.abs(dx / ax) ** p + np.abs(dy / ay) ** p + np.abs(dz / az) ** p
     return s ** (-1.0 / p)
 
@@ -163,22 +164,41 @@ def _g(u):
 def _face_radius(d: np.ndarray) -> np.ndarray:
     """Radius along unit directions d (n, 3): base + displacement fields (mm)."""
     r0 = _base_radius(d)
-    B = C + r0[:, None] * d
-    X, Y, Z = B[:, 0], B[:, 1], B[:, 2]
-    ax_ = np.abs(X)
     front = smoothstep((d[:, 2] - 0.05) / 0.55)
+    # the fields are functions of the displaced point's (x, y): two fixed-point passes
     D = np.zeros(len(d))
+    for _ in range(3):
+        D = _displacement(C + (r0 + D * front)[:, None] * d)
+    r = r0 + D * front
+    B = C + r0[:, None] * d
+    Y, Z = B[:, 1], B[:, 2]
+    # ears (on the sides, not frontal)
+    side = smoothstep((np.abs(d[:, 0]) - 0.6) / 0.3)
+    ear = np.exp(-np.abs((Y + 6.0) / 26.0) ** 3 - ((Z + 84.0) / 12.0) ** 2)
+    r += 12.0 * side * ear
+    # neck: a vertical cylinder, smooth-max'ed with the head
+    r_neck = _neck_radius(d)
+    k = 3.0
+    r = k * np.logaddexp(r / k, r_neck / k)
+    return r
+
+
+def _displacement(B: np.ndarray) -> np.ndarray:
+    """Face displacement fields (mm, along the ray from C) at points B (n, 3)."""
+    X, Y = B[:, 0], B[:, 1]
+    ax_ = np.abs(X)
+    D = np.zeros(len(B))
     # lower face forward: maxilla + mandible + chin
-    D += 14.0 * smoothstep((-Y - 20.0) / 60.0) * _g(X / 46.0) * (1 - smoothstep((-Y - 112) / 25))
-    D += 7.0 * _g(X / 30.0) * _g((Y + 64.0) / 22.0)  # muzzle over the teeth
-    D += 6.0 * _g(X / 17.0) * _g((Y + 99.0) / 11.0)  # chin
+    D += 10.0 * smoothstep((-Y - 20.0) / 60.0) * _g(X / 50.0) * (1 - smoothstep((-Y - 112) / 20))
+    D += 6.0 * _g(X / 34.0) * _g((Y + 60.0) / 20.0)  # muzzle over the teeth
+    D += 10.0 * _g(X / 20.0) * _g((Y + 99.0) / 13.0)  # chin
     D -= 2.2 * _g(X / 16.0) * _g((Y + 80.0) / 4.5)  # mentolabial sulcus
     D += 4.0 * _g(X / 60.0) * _g((Y + 108.0) / 10.0)  # jaw line / chin bottom
     # brow ridge, glabella, forehead
     D += 5.5 * _g((Y - 15.5 + 0.0015 * X**2) / 7.5) * np.exp(-((X / 52.0) ** 4))
-    D += 2.0 * _g(X / 10.0) * _g((Y - 8.0) / 8.0)
+    D += 1.0 * _g(X / 10.0) * _g((Y - 14.0) / 6.0) - 3.0 * _g(X / 9.0) * _g((Y - 3.0) / 5.0)  # glabella, nasion
     # eye sockets and cheeks
-    D -= 7.0 * _g((ax_ - EYE_X) / 15.0) * _g((Y + 1.0) / 11.0)
+    D -= 1.5 * _g((ax_ - EYE_X) / 12.0) * _g((Y - 11.0) / 4.0)  # sulcus under the orbital rim
     D += 5.0 * _g((ax_ - 40.0) / 16.0) * _g((Y + 24.0) / 14.0)  # zygomatic / cheek
     D += 2.0 * _g((ax_ - 55.0) / 12.0) * _g((Y + 10.0) / 10.0)  # cheekbone outer
     D -= 1.6 * _g((ax_ - 46.0) / 10.0) * _g((Y + 52.0) / 18.0)  # under the cheekbone
@@ -202,31 +222,22 @@ def _face_radius(d: np.ndarray) -> np.ndarray:
     hl = np.maximum(y_li - y_lo, 0.3)
     fu = (Y - y_ui) / hu  # 0 at the slit, 1 at the upper vermilion border
     fl = (y_li - Y) / hl
-    D += 3.2 * taper * _g((fu - 0.5) / 0.55) * (fu > -0.3)
-    D += 3.6 * taper * _g((fl - 0.45) / 0.55) * (fl > -0.3)
+    D += 3.4 * taper * _g((fu - 0.5) / 0.55) * (fu > -0.3)
+    D += 3.0 * taper * _g((fl - 0.45) / 0.55) * (fl > -0.3)
     D += 0.6 * taper * _g((fu - 1.0) / 0.12)  # white roll at the vermilion border
     slit_d = np.where(Y > y_ui, Y - y_ui, np.where(Y < y_li, y_li - Y, 0.0))
     D -= 1.5 * _g(slit_d / 1.0) * np.sqrt(np.clip(1 - u**2, 0, 1))
     D -= 1.2 * _g((ax_ - 27.0) / 3.0) * _g((Y - MOUTH_Y) / 4.0)  # corner dimples
     D += 1.0 * _g((ax_ - 31.0) / 6.0) * _g((Y + 44.0 - 0.4 * (ax_ - 31)) / 10.0)  # nasolabial
-    r = r0 + D * front
-    # ears (on the sides, not frontal)
-    side = smoothstep((np.abs(d[:, 0]) - 0.6) / 0.3)
-    ear = _g((Y + 6.0) / 17.0) * _g((Z + 78.0) / 10.0)
-    r += 9.0 * side * ear
-    # neck: a vertical cylinder, smooth-max'ed with the head
-    r_neck = _neck_radius(d)
-    k = 5.0
-    r = k * np.logaddexp(r / k, r_neck / k)
-    return r
+    return D
 
 
 def _neck_radius(d: np.ndarray) -> np.ndarray:
-    """Distance from C along d to a neck cylinder (axis x = 0, z = -52, r = 50, y >= -235)."""
-    ox, oz = C[0], C[2] + 52.0
+    """Distance from C along d to a neck cylinder (axis x = 0, z = -85, r = 56, y >= -235)."""
+    ox, oz = C[0], C[2] + 85.0
     a = d[:, 0] ** 2 + d[:, 2] ** 2
     b = 2 * (ox * d[:, 0] + oz * d[:, 2])
-    c = ox**2 + oz**2 - 52.0**2
+    c = ox**2 + oz**2 - 56.0**2
     disc = np.maximum(b * b - 4 * a * c, 0.0)
     t_cyl = (-b + np.sqrt(disc)) / np.maximum(2 * a, 1e-9)
     t_plane = np.where(d[:, 1] < -1e-6, (-235.0 - C[1]) / np.minimum(d[:, 1], -1e-6), 1e9)
@@ -257,18 +268,16 @@ def surface_points(q: np.ndarray, contours: dict) -> np.ndarray:
     r = _face_radius(d)
     P = C + r[:, None] * d
     dist, side = _eye_distance(P, contours)
-    w_eye = 1.0 - smoothstep((dist - 3.0) / 7.5)
+    w_eye = 1.0 - smoothstep((dist - 2.5) / 8.5)
     sel = w_eye > 0
     if np.any(sel):
+        # blend towards the lid sphere: the face point projected radially from the eye centre
         E = np.column_stack([side[sel] * EYE_X, np.zeros(sel.sum()), np.zeros(sel.sum())])
         R = MARGIN_R + LID_THICK * smoothstep(dist[sel] / 2.5)
-        dd = d[sel]
-        oc = C - E
-        b = -(dd * oc).sum(axis=1)
-        disc = b * b - ((oc * oc).sum(axis=1) - R * R)
-        t_sph = b + np.sqrt(np.maximum(disc, 0.0))
-        r_new = (1 - w_eye[sel]) * r[sel] + w_eye[sel] * np.where(disc > 0, t_sph, r[sel])
-        P[sel] = C + r_new[:, None] * dd
+        v = P[sel] - E
+        P_sph = E + R[:, None] * v / np.linalg.norm(v, axis=1, keepdims=True)
+        w = w_eye[sel][:, None]
+        P[sel] = (1 - w) * P[sel] + w * P_sph
     return P
 
 
@@ -353,8 +362,11 @@ def build_neutral_mesh() -> dict:
         ids = add_points(bq)
         chain = [slit_ids[0]] + ids + [slit_ids[MOUTH_SEG]]
         edges += list(zip(chain[:-1], chain[1:]))
-    border_ids = list(range(n_fixed - 2 * len(xb), n_fixed))
-    del border_ids
+    nb = len(xb)
+    border_ids = list(range(n_fixed - 2 * nb, n_fixed))
+    # the lips' polygon in the parameter plane: right corner, upper border, left corner, lower
+    lip_poly_ids = ([slit_ids[0]] + border_ids[:nb] + [slit_ids[MOUTH_SEG]]
+                    + border_ids[nb:][::-1])
 
     # refinement rings around the openings (mm offsets)
     ring_q = []
@@ -499,9 +511,24 @@ def build_neutral_mesh() -> dict:
     faces = np.vstack([faces, fan])
     # the outward test for the fan: the back vertex is behind, so CW in q == outward there
     lm68 = np.array([lm_vertex[k] for k in range(68)], dtype=np.int64)
+    # which side of the mouth slit each vertex is on (exact between the corners)
+    up_ids = slit_ids[:MOUTH_SEG + 1]
+    lo_ids = [slit_ids[0]] + slit_ids[MOUTH_SEG + 1:][::-1] + [slit_ids[MOUTH_SEG]]
+    xu, yu = P[up_ids, 0], P[up_ids, 1]
+    yl = P[lo_ids, 1]
+    mid = np.interp(P[:, 0], xu, 0.5 * (yu + yl))
+    inside = np.abs(P[:, 0]) < MOUTH_HALF - 0.5
+    mouth_below = np.where(inside, (P[:, 1] < mid).astype(float), np.nan)
+    mouth_below[up_ids[1:-1]] = 0.0
+    mouth_below[lo_ids[1:-1]] = 1.0
     masks = _feature_masks(P)
+    lip_poly = all_q[lip_poly_ids]
+    lip = _inside(all_q, lip_poly).astype(float)
+    lip[lip_poly_ids] = 1.0
+    masks["lip"] = np.concatenate([lip, [0.0]]) if len(lip) < len(P) else lip
+    masks["lash"] = _lash_mask(P, contours)
     return {"verts": P, "faces": faces, "lm68_idx": lm68, "contours": contours,
-            "n_special": n_special, "masks": masks}
+            "n_special": n_special, "masks": masks, "mouth_below": mouth_below}
 
 
 def _inside(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -512,6 +539,18 @@ def _inside(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
     cond = (y1 > y) != (y2 > y)
     xint = x1 + (y - y1) * (x2 - x1) / np.where(y2 == y1, 1e-30, y2 - y1)
     return (np.sum(cond & (x < xint), axis=1) % 2) == 1
+
+
+def _lash_mask(P: np.ndarray, contours: dict) -> np.ndarray:
+    """Dark lash line along the lid margins (upper strong, lower light)."""
+    out = np.zeros(len(P))
+    for up, lo in contours.values():
+        for arc, strength, width in ((up, 1.0, 1.3), (lo, 0.55, 0.9)):
+            dense = np.vstack([np.linspace(arc[i], arc[i + 1], 4, endpoint=False)
+                               for i in range(len(arc) - 1)] + [arc[-1:]])
+            d = np.linalg.norm(P[:, None, :] - dense[None, :, :], axis=2).min(axis=1)
+            out = np.maximum(out, strength * smoothstep((width - d) / (0.8 * width)))
+    return out
 
 
 def _feature_masks(P: np.ndarray) -> dict:
@@ -538,7 +577,15 @@ def _feature_masks(P: np.ndarray) -> dict:
         nostril = np.maximum(nostril, np.exp(-(((X - 6.5 * sgn) / 2.6) ** 2 + ((Y + 44.2) / 1.4) ** 2)))
     nostril *= Z > 15.0
     blush = np.exp(-(((np.abs(X) - 40.0) / 14.0) ** 2 + ((Y + 28.0) / 12.0) ** 2)) * (Z > -20)
-    return {"lip": lip, "brow": brow, "nostril": nostril, "blush": blush}
+    # short hair: above a hairline that runs from the forehead down over the temples to the ears
+    # and round the back of the head to the nape
+    back = smoothstep((-Z - 40.0) / 60.0)  # 0 at the face, 1 at the back of the head
+    side = smoothstep((np.abs(X) - 35.0) / 30.0)
+    hairline = 60.0 - 4.0e-3 * X**2 - 18.0 * side * (1 - back) - 115.0 * back
+    hairline = np.maximum(hairline, -65.0)
+    ear = np.exp(-(((Y + 5.0) / 30.0) ** 2 + ((Z + 82.0) / 18.0) ** 2)) * smoothstep((np.abs(X) - 60) / 8)
+    hair = smoothstep((Y - hairline) / 5.0) * (1.0 - ear)
+    return {"lip": lip, "brow": brow, "nostril": nostril, "blush": blush, "hair": hair}
 
 
 # --------------------------------------------------------------------------- extra objects
@@ -648,11 +695,13 @@ def build_face(name: str = "face", collection=None) -> FaceRig:
     extra += [upper, lower, cavity]
 
     lm68_mm = P[data["lm68_idx"]]
+    anchors_extra = {"mouth_below": data["mouth_below"]}
     anchors = compute_anchors(
         lm68_mm, eye_centres={"L": np.array([EYE_X, 0, 0.0]), "R": np.array([-EYE_X, 0, 0.0])},
         eye_radius=EYE_R, margin_radius=MARGIN_R,
         lid_contours={"L": {"upper": contours[1.0][0], "lower": contours[1.0][1]},
                       "R": {"upper": contours[-1.0][0], "lower": contours[-1.0][1]}})
+    anchors.extra.update(anchors_extra)
     rig = rig_face(name, skin, P, anchors, ibug68_to_42(data["lm68_idx"]), extra, coll)
     for ob in [*eyes, upper, cavity]:
         ob.parent = rig.root

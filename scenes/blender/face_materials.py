@@ -80,7 +80,7 @@ def _ramp(nodes, links, fac, stops):
     return r.outputs["Color"]
 
 
-def skin_material(name: str = "face_skin", tone=(0.80, 0.58, 0.47)):
+def skin_material(name: str = "face_skin", tone=(0.62, 0.40, 0.30)):
     """Skin + lips + brows + nostrils, all on one mesh via point-attribute masks."""
     import bpy
 
@@ -102,11 +102,11 @@ def skin_material(name: str = "face_skin", tone=(0.80, 0.58, 0.47)):
     r, g, b = tone
     base = _ramp(nodes, links, big, [(0.3, (r * 0.88, g * 0.84, b * 0.86, 1)),
                                      (0.7, (r * 1.05, g * 1.02, b * 1.0, 1))])
-    mottled = _mix(nodes, links, _math(nodes, links, "MULTIPLY", mid, 0.55), base,
+    mottled = _mix(nodes, links, _math(nodes, links, "MULTIPLY", mid, 0.8), base,
                    (r * 0.78, g * 0.62, b * 0.56, 1.0), "MULTIPLY")
-    speck = _mix(nodes, links, _math(nodes, links, "MULTIPLY", fine, 0.35), mottled,
+    speck = _mix(nodes, links, _math(nodes, links, "MULTIPLY", fine, 0.6), mottled,
                  (r * 0.9, g * 0.8, b * 0.78, 1.0), "MULTIPLY")
-    freckled = _mix(nodes, links, _math(nodes, links, "MULTIPLY", spots, 0.45), speck,
+    freckled = _mix(nodes, links, _math(nodes, links, "MULTIPLY", spots, 0.5), speck,
                     (r * 0.55, g * 0.38, b * 0.30, 1.0))
     blush = _attr(nodes, "mask_blush").outputs["Fac"]
     skin_col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", blush, 0.18), freckled,
@@ -114,7 +114,7 @@ def skin_material(name: str = "face_skin", tone=(0.80, 0.58, 0.47)):
     # lips
     lipm = _attr(nodes, "mask_lip").outputs["Fac"]
     lip_n = _noise(nodes, links, rest, 0.9, 3.0, 0.6)
-    lip_col = _ramp(nodes, links, lip_n, [(0.3, (0.55, 0.22, 0.22, 1)), (0.7, (0.72, 0.34, 0.33, 1))])
+    lip_col = _ramp(nodes, links, lip_n, [(0.3, (0.36, 0.10, 0.09, 1)), (0.7, (0.52, 0.18, 0.16, 1))])
     col = _mix(nodes, links, lipm, skin_col, lip_col)
     # brows: streaky hair along x
     browm = _attr(nodes, "mask_brow").outputs["Fac"]
@@ -122,16 +122,26 @@ def skin_material(name: str = "face_skin", tone=(0.80, 0.58, 0.47)):
     mapn.inputs["Scale"].default_value = (0.25, 2.2, 1.0)
     links.new(rest, mapn.inputs["Vector"])
     hair = _noise(nodes, links, mapn.outputs["Vector"], 2.0, 2.0, 0.6)
-    hairc = _ramp(nodes, links, hair, [(0.35, (0.06, 0.035, 0.02, 1)), (0.65, (0.22, 0.14, 0.08, 1))])
+    hairc = _ramp(nodes, links, hair, [(0.35, (0.025, 0.015, 0.01, 1)), (0.65, (0.09, 0.055, 0.035, 1))])
     browf = _math(nodes, links, "MULTIPLY", browm, 0.95, clamp=True)
     col = _mix(nodes, links, browf, col, hairc)
+    hairm = _attr(nodes, "mask_hair").outputs["Fac"]
+    hmap = nodes.new("ShaderNodeMapping")
+    hmap.inputs["Scale"].default_value = (1.6, 1.6, 0.4)
+    links.new(rest, hmap.inputs["Vector"])
+    strands = _noise(nodes, links, hmap.outputs["Vector"], 1.2, 3.0, 0.7)
+    hcol = _ramp(nodes, links, strands, [(0.3, (0.018, 0.012, 0.008, 1)), (0.7, (0.075, 0.048, 0.03, 1))])
+    col = _mix(nodes, links, hairm, col, hcol)
+    lash = _attr(nodes, "mask_lash").outputs["Fac"]
+    col = _mix(nodes, links, lash, col, (0.02, 0.012, 0.01, 1.0))
     nost = _attr(nodes, "mask_nostril").outputs["Fac"]
     col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", nost, 0.9, clamp=True), col,
                (0.12, 0.05, 0.04, 1.0))
     links.new(col, bsdf.inputs["Base Color"])
     # roughness: lips glossier, brows matte
     rough = _math(nodes, links, "ADD", 0.52, _math(nodes, links, "MULTIPLY", lipm, -0.2))
-    links.new(_math(nodes, links, "ADD", rough, _math(nodes, links, "MULTIPLY", browm, 0.3)),
+    rough = _math(nodes, links, "ADD", rough, _math(nodes, links, "MULTIPLY", browm, 0.3))
+    links.new(_math(nodes, links, "ADD", rough, _math(nodes, links, "MULTIPLY", hairm, 0.25)),
               bsdf.inputs["Roughness"])
     # pores as bump
     pores = nodes.new("ShaderNodeTexVoronoi")

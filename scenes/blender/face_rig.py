@@ -263,6 +263,10 @@ def compute_weights(verts: np.ndarray, a: Anchors) -> tuple[dict, dict]:
     split = np.interp(x, xs, ys) + 0.45 * out
     width = 0.35 + 0.6 * np.maximum(out + 2.0 * s, 0.0)
     below = smoothstep(0.5 + (split - y) / width)
+    crisp = a.extra.get("mouth_below")  # optional exact side of the mouth slit (NaN: unknown)
+    if crisp is not None:
+        crisp = np.asarray(crisp, dtype=float)
+        below = np.where(np.isfinite(crisp), crisp, below)
     front = smoothstep((z - (a.jaw_hinge[2] + 8.0 * s)) / (30.0 * s))
     chin_y = L[8][1]
     neck = 1.0 - smoothstep((chin_y + 4.0 * s - y) / (28.0 * s))
