@@ -144,8 +144,23 @@ def test_tracked_source(renders, tmp_path, capsys):
     seq = load_sequence(train[0], "tracked")
     assert seq.X.shape == (gt.n_frames - 1, 126) and 3 not in seq.frames
     assert np.abs(seq.X - np.delete(gt.deformations(), 3, axis=0)).max() < 0.5
+    # the tracker's own columns: camera-frame landmarks and the head pose
+    from facemanifold.geometry import rotation_to_rodrigues
+    from facemanifold.manifold.data import CAMERA_COLUMNS, POSE_COLUMNS
+
+    with open(train[0] / "track.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "success", *POSE_COLUMNS, *CAMERA_COLUMNS])
+        for i in range(gt.n_frames):
+            u, _, vt = np.linalg.svd(gt.head_R[i])  # the JSON's 6-decimal R, re-orthonormalised
+            R = u @ vt
+            cam = gt.landmarks_3d_head[i] @ R.T + gt.head_t[i]
+            w.writerow([i, 1, *gt.head_t[i], *rotation_to_rodrigues(R),
+                        *cam[:, 0], *cam[:, 1], *cam[:, 2]])
+    seq = load_sequence(train[0], "tracked")
+    assert np.abs(seq.X - gt.deformations()).max() < 1e-3
     (train[0] / "track.csv").write_text("frame,success,pose_Tx\n0,1,3\n")
-    with pytest.raises(Exception, match="lm3d_head_x_0"):
+    with pytest.raises(Exception, match="lm3d_head_x_<k>"):
         load_sequence(train[0], "tracked")
     (train[0] / "track.csv").unlink()
 

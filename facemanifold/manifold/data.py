@@ -8,11 +8,15 @@ by the sequence's dominant expression (``GroundTruth.dominant_expression``).
 Sources (``--source``)
 ----------------------
 - ``groundtruth``: S = the rendered 3-D landmarks in the head frame.
-- ``tracked``: S = the tracker's back-projected landmarks, read from
-  ``track.csv`` columns ``lm3d_head_x_<k>``, ``lm3d_head_y_<k>``, ``lm3d_head_z_<k>``
-  (k = 0..41, head frame mm, the paper's "project these landmark points into 3D by
-  using a previously generated 3D face model"); rows with ``success`` 0 are skipped.
-  S0 is the ground truth's neutral shape (the face model used for back-projection).
+- ``tracked``: S = the tracker's back-projected landmarks (the paper's "project
+  these landmark points into 3D by using a previously generated 3D face model"),
+  read from ``track.csv`` in the render folder: columns ``lm3d_head_x_<k>``,
+  ``lm3d_head_y_<k>``, ``lm3d_head_z_<k>`` (k = 0..41, head frame mm) if present,
+  else the tracker's ``X_<k>``, ``Y_<k>``, ``Z_<k>`` (camera frame mm) mapped to the
+  head frame with the row's pose (``pose_T*``, axis-angle ``pose_R*``, head to
+  camera): ``S = R^T (X_cam - t)``. Track with ``--model none`` for training data
+  (the raw back-projection, no prior). Rows with ``success`` 0 are skipped. S0 is
+  the ground truth's neutral shape (the face model used for back-projection).
 """
 
 from __future__ import annotations
@@ -25,12 +29,16 @@ from pathlib import Path
 import numpy as np
 
 from facemanifold.errors import FileFormatError, InputError
+from facemanifold.geometry import rodrigues
 from facemanifold.io.groundtruth import GroundTruth, load_groundtruth
 from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
 from facemanifold.manifold.model import FrontalProjection
 
 SOURCES = ("groundtruth", "tracked")
 TRACK_COLUMNS = tuple(f"lm3d_head_{a}_{k}" for k in range(N_LANDMARKS) for a in "xyz")
+#: The tracker's own columns (``facemanifold track``): camera-frame 3-D landmarks and pose.
+CAMERA_COLUMNS = tuple(f"{a}_{k}" for a in "XYZ" for k in range(N_LANDMARKS))
+POSE_COLUMNS = ("pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz")
 
 
 @dataclass
@@ -86,12 +94,14 @@ def read_tracked(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
     if not rows:
         raise FileFormatError(f"{csv_path}: empty")
     col = {h.strip(): i for i, h in enumerate(rows[0])}
-    missing = [c for c in ("frame", *TRACK_COLUMNS) if c not in col]
-    if missing:
+    head_cols = all(c in col for c in TRACK_COLUMNS)
+    cam_cols = all(c in col for c in (*CAMERA_COLUMNS, *POSE_COLUMNS))
+    if "frame" not in col or not (head_cols or cam_cols):
         raise FileFormatError(
-            f"{csv_path}: no back-projected 3-D landmarks (missing columns "
-            f"{', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}); the tracked source "
-            "is not available for this track.csv")
+            f"{csv_path}: no back-projected 3-D landmarks: expected columns frame and either "
+            "lm3d_head_x_<k>/_y_<k>/_z_<k> (head frame) or X_<k>/Y_<k>/Z_<k> (camera frame) "
+            "with pose_Tx..pose_Rz, for k = 0..41; the tracked source is not available for "
+            "this track.csv")
     frames, pts = [], []
     for r in rows[1:]:
         if not r or not any(x.strip() for x in r):
@@ -100,7 +110,13 @@ def read_tracked(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
             if "success" in col and float(r[col["success"]] or 0) == 0:
                 continue
             frames.append(int(float(r[col["frame"]])))
-            pts.append([float(r[col[c]]) for c in TRACK_COLUMNS])
+            if head_cols:
+                pts.append([float(r[col[c]]) for c in TRACK_COLUMNS])
+            else:  # camera frame -> head frame with the tracked pose: R^T (X_cam - t)
+                P = np.array([float(r[col[c]]) for c in CAMERA_COLUMNS]).reshape(3, N_LANDMARKS).T
+                t = np.array([float(r[col[c]]) for c in POSE_COLUMNS[:3]])
+                R = rodrigues(np.array([float(r[col[c]]) for c in POSE_COLUMNS[3:]]))
+                pts.append(((P - t) @ R).ravel())
         except (ValueError, IndexError) as exc:
             raise FileFormatError(f"{csv_path}: bad row ({exc})") from None
     if not frames:
