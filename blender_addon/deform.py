@@ -10,13 +10,15 @@ phi(r) = (1 - r)^5_+ (5 r + 1), positive definite in up to 5 dimensions) in a
 *lifted* space: each vertex is the 5-vector ``(x, y, z, lift_eyes, lift_mouth)``.
 The lifts separate the parts that touch but must move apart (Liao & Medioni's
 landmarks have an upper and a lower lid per eye and an upper and a lower lip):
-near an eye (mouth) the lift is ``+lambda`` above the line through its corners,
-``-lambda`` below it and 0 at the corners, fading smoothly to 0 away from the
-eye (mouth). An upper-lid vertex is then ``2 lambda`` away from every lower-lid
-landmark in the lifted space and follows the upper-lid landmarks (and the
-corners, which sit at lift 0 and are shared). The side is taken from the vertex
-averaged with its one-ring, so coincident seam vertices of a closed mouth or
-eye still fall on the side they are connected to.
+near an eye (mouth) the lift is ``+lambda`` on the upper lid (lip), ``-lambda`` on
+the lower one and 0 at the corners, fading smoothly to 0 away from the eye
+(mouth). The side comes from path lengths along the mesh to the upper and to the
+lower landmarks (Dijkstra over the edges): across an eye opening or the mouth
+slit the other side is only reachable around the corners, so seam vertices that
+nearly touch still fall on the side they are connected to. An upper-lid vertex
+is then ``2 lambda`` away from every lower-lid landmark in the lifted space and
+follows the upper-lid landmarks (and the corners, which sit at lift 0 and are
+shared).
 
 Properties: exact at the landmarks (``W[lm] = I``), smooth (C2 in the lifted
 coordinates, which are smooth functions of position), zero beyond the support
@@ -31,9 +33,6 @@ import numpy as np
 from ._compat import landmarks
 
 _POS = {i: k for k, i in enumerate(landmarks.IBUG68_INDICES)}
-# (corner a, corner b) per part, iBUG-68 indices.
-_EYES = ((36, 39), (42, 45))
-_MOUTH = ((48, 54),)
 
 
 def wendland(r: np.ndarray) -> np.ndarray:
@@ -45,22 +44,6 @@ def wendland(r: np.ndarray) -> np.ndarray:
 def _smoothstep(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
-
-
-def ring_mean(P: np.ndarray, edges: np.ndarray | None) -> np.ndarray:
-    """(n, 3): mean of each vertex's neighbours (the vertex itself where it has none)."""
-    if edges is None or len(edges) == 0:
-        return P.copy()
-    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
-    acc = np.zeros_like(P)
-    cnt = np.zeros(len(P))
-    for a, b in ((0, 1), (1, 0)):
-        np.add.at(acc, e[:, a], P[e[:, b]])
-        np.add.at(cnt, e[:, a], 1.0)
-    out = P.copy()
-    has = cnt > 0
-    out[has] = acc[has] / cnt[has, None]
-    return out
 
 
 def components(n: int, edges: np.ndarray | None) -> np.ndarray:
@@ -80,33 +63,79 @@ def components(n: int, edges: np.ndarray | None) -> np.ndarray:
         lab = new
 
 
-def part_lifts(P: np.ndarray, L: np.ndarray, P_side: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """Lift coordinates (n, 2) mm (eyes, mouth) of points P (n, 3), and the face scale (mm).
+def graph_distance(P: np.ndarray, edges: np.ndarray | None, sources: np.ndarray,
+                   limit: float = np.inf) -> np.ndarray:
+    """(n,) shortest-path length along mesh edges from the nearest of ``sources`` (Dijkstra),
+    ``inf`` beyond ``limit``; straight-line distance where there are no edges."""
+    sources = np.asarray(sources, dtype=np.int64)
+    if edges is None or len(edges) == 0:
+        d = np.linalg.norm(P[:, None] - P[sources][None], axis=2).min(axis=1)
+        return np.where(d <= limit, d, np.inf)
+    import heapq
 
-    ``L`` (42, 3): the landmarks of the rest mesh, head frame mm (x left, y up, z out).
-    ``P_side``: positions used to decide the side (default P; see module docstring).
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    e = np.concatenate([e, e[:, ::-1]])
+    order = np.argsort(e[:, 0], kind="stable")
+    nbr = e[order, 1]
+    w = np.linalg.norm(P[e[order, 0]] - P[nbr], axis=1)
+    start = np.searchsorted(e[order, 0], np.arange(len(P) + 1))
+    dist = np.full(len(P), np.inf)
+    dist[sources] = 0.0
+    heap = [(0.0, int(v)) for v in sources]
+    heapq.heapify(heap)
+    while heap:
+        d, v = heapq.heappop(heap)
+        if d > dist[v] or d > limit:
+            continue
+        for k in range(start[v], start[v + 1]):
+            nd = d + w[k]
+            u = nbr[k]
+            if nd < dist[u] and nd <= limit:
+                dist[u] = nd
+                heapq.heappush(heap, (nd, int(u)))
+    return dist
+
+
+# (upper landmarks, lower landmarks), iBUG-68 indices; corners belong to neither
+_SIDES = {
+    "eyes": ((37, 38, 43, 44), (40, 41, 46, 47), (36, 39, 42, 45)),
+    "mouth": ((49, 50, 51, 52, 53), (55, 56, 57, 58, 59), (48, 54)),
+}
+
+
+def part_lifts(P: np.ndarray, lm_idx: np.ndarray, edges: np.ndarray | None = None
+               ) -> tuple[np.ndarray, float]:
+    """Lift coordinates (n, 2) mm (eyes, mouth) of the mesh vertices, and the face scale (mm).
+
+    A vertex's side is decided by its distance along the mesh to the upper and to the
+    lower landmarks of the part: across an eye opening or the mouth slit the lower lid
+    (lip) is only reachable around the corners, so even coincident seam vertices fall on
+    the side they are connected to. ``lift = lambda tanh((d_lower - d_upper) / w) c g``:
+    ``c`` rises from 0 at the corners (where the lids or lips meet and must stay closed)
+    to 1, ``g`` fades from 1 to 0 with the distance to the part.
     """
-    P_side = P if P_side is None else P_side
+    L = P[lm_idx]
     scale = float(np.linalg.norm(L[_POS[45]] - L[_POS[36]]))  # outer eye corners, ~90 mm
     if not np.isfinite(scale) or scale < 1e-6:
         raise ValueError("the outer eye corner landmarks coincide: cannot size the face")
     lam = 0.14 * scale  # separation of the two sides (mm)
-    width = 0.014 * scale  # sharpness of the seam (mm)
-    up = np.array([0.0, 1.0, 0.0])
+    width = 0.03 * scale  # how fast the side saturates (mm of path-length difference)
     out = np.zeros((len(P), 2))
-    for col, parts, h_in, h_out, margin in ((0, _EYES, 0.07, 0.16, 0.5), (1, _MOUTH, 0.09, 0.2, 0.25)):
-        for ia, ib in parts:
-            a, b = L[_POS[ia]], L[_POS[ib]]
-            m, u = 0.5 * (a + b), b - a
-            half = 0.5 * float(np.linalg.norm(u))
-            u = u / (2.0 * half)
-            n = up - (up @ u) * u
-            n /= np.linalg.norm(n)
-            t = (P - m) @ u
-            h = (P_side - m) @ n
-            g_t = 1.0 - _smoothstep((np.abs(t) - half) / (margin * half))
-            g_h = 1.0 - _smoothstep((np.abs(h) - h_in * scale) / ((h_out - h_in) * scale))
-            out[:, col] += lam * np.tanh(h / width) * g_t * g_h
+    parts = (("eyes", 0.07, 0.16, 0.04), ("mouth", 0.09, 0.2, 0.1))
+    for col, (part, r_in, r_out, r_corner) in enumerate(parts):
+        up, lo, corners = _SIDES[part]
+        limit = 3.0 * r_out * scale
+        d_up = graph_distance(P, edges, lm_idx[[_POS[i] for i in up]], limit)
+        d_lo = graph_distance(P, edges, lm_idx[[_POS[i] for i in lo]], limit)
+        near = np.minimum(d_up, d_lo)
+        g = 1.0 - _smoothstep((near - r_in * scale) / ((r_out - r_in) * scale))
+        big = 50.0 * width  # beyond the search radius: saturated, whichever side was reached
+        diff = np.clip(np.nan_to_num(d_lo, posinf=1e9) - np.nan_to_num(d_up, posinf=1e9), -big, big)
+        side = np.tanh(diff / width)
+        # where the lids (lips) meet, both sides move with the corner: the seam stays closed
+        d_c = graph_distance(P, edges, lm_idx[[_POS[i] for i in corners]], limit)
+        side = side * _smoothstep(np.where(np.isfinite(d_c), d_c, np.inf) / (r_corner * scale))
+        out[:, col] = np.where(np.isfinite(near), lam * side * g, 0.0)
     return out, scale
 
 
@@ -135,9 +164,7 @@ def deformation_weights(P: np.ndarray, lm_idx: np.ndarray, edges: np.ndarray | N
         raise ValueError("landmark vertex index out of range for this mesh")
     if np.unique(lm_idx).size != lm_idx.size:
         raise ValueError("landmark vertex indices must be 42 distinct vertices")
-    L = P[lm_idx]
-    side = 0.5 * (P + ring_mean(P, edges))
-    lift, scale = part_lifts(P, L, side)
+    lift, scale = part_lifts(P, lm_idx, edges)
     Q = np.hstack([P, lift])
     S = support * scale
     Ql = Q[lm_idx]
