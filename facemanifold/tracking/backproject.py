@@ -108,6 +108,8 @@ class FaceSurface:
         self._e1 = np.concatenate(tris1) - self._v0
         self._e2 = np.concatenate(tris2) - self._v0
         self._owner = np.concatenate(owner)
+        self._counts = np.array([len(o) for o in owner])
+        self._starts = np.concatenate([[0], np.cumsum(self._counts)[:-1]])
 
     @property
     def n_landmarks(self) -> int:
@@ -170,20 +172,27 @@ class FaceSurface:
     def _patch_hits(self, o: np.ndarray, d: np.ndarray) -> np.ndarray:
         """Nearest positive ray parameter per landmark (inf for a miss), Moller-Trumbore."""
         dd = d[self._owner]
-        pvec = np.cross(dd, self._e2)
-        det = np.einsum("ij,ij->i", self._e1, pvec)
+        e1, e2 = self._e1, self._e2
+        # cross products written out: np.cross is several times slower on small arrays
+        px = dd[:, 1] * e2[:, 2] - dd[:, 2] * e2[:, 1]
+        py = dd[:, 2] * e2[:, 0] - dd[:, 0] * e2[:, 2]
+        pz = dd[:, 0] * e2[:, 1] - dd[:, 1] * e2[:, 0]
+        det = e1[:, 0] * px + e1[:, 1] * py + e1[:, 2] * pz
         ok = np.abs(det) > 1e-12
-        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        tvec = o[None] - self._v0
-        u = np.einsum("ij,ij->i", tvec, pvec) * inv
-        qvec = np.cross(tvec, self._e1)
-        v = np.einsum("ij,ij->i", dd, qvec) * inv
-        s = np.einsum("ij,ij->i", self._e2, qvec) * inv
+        inv = 1.0 / np.where(ok, det, 1.0)
+        tv = o[None] - self._v0
+        u = (tv[:, 0] * px + tv[:, 1] * py + tv[:, 2] * pz) * inv
+        qx = tv[:, 1] * e1[:, 2] - tv[:, 2] * e1[:, 1]
+        qy = tv[:, 2] * e1[:, 0] - tv[:, 0] * e1[:, 2]
+        qz = tv[:, 0] * e1[:, 1] - tv[:, 1] * e1[:, 0]
+        v = (dd[:, 0] * qx + dd[:, 1] * qy + dd[:, 2] * qz) * inv
+        s = (e2[:, 0] * qx + e2[:, 1] * qy + e2[:, 2] * qz) * inv
         eps = 1e-9
         good = ok & (u >= -eps) & (v >= -eps) & (u + v <= 1 + eps) & (s > 0)
         s = np.where(good, s, np.inf)
         out = np.full(self.n_landmarks, np.inf)
-        np.minimum.at(out, self._owner, s)
+        has = self._counts > 0
+        out[has] = np.minimum.reduceat(s, self._starts[has])
         return out
 
 

@@ -253,7 +253,26 @@ class LandmarkDetectors:
         if not self.trained_[0].all():
             missing = np.nonzero(~self.trained_[0])[0].tolist()
             raise InputError(f"no training samples for landmarks {missing}")
+        self._calibrate(images, L, yaw, vis, rng)
         return self
+
+    def _calibrate(self, images, L, yaw, vis, rng, n_frames: int = 16) -> None:
+        """Loss-of-track threshold on the median peak-to-sidelobe ratio: halfway between
+        frames searched at the right place (10th percentile) and at a misplaced face
+        (90th percentile), measured on training frames."""
+        pos, neg = [], []
+        for f in rng.choice(len(L), size=min(n_frames, len(L)), replace=False):
+            v = vis[f] if vis[f].any() else np.ones(len(vis[f]), bool)
+            good = self.detect(images[f], L[f] + rng.normal(0, 1.0, L[f].shape), yaw_deg=yaw[f])
+            pos.append(np.median(good.psr[v]))
+            ang = rng.uniform(0, 2 * np.pi)
+            shift = rng.uniform(3, 5) * self.train_radius / max(good.canonical_scale, 1e-6)
+            bad = self.detect(images[f], L[f] + shift * np.array([np.cos(ang), np.sin(ang)]),
+                              yaw_deg=yaw[f])
+            neg.append(np.median(bad.psr[v]))
+        self.psr_positive_ = np.array(pos)
+        self.psr_negative_ = np.array(neg)
+        self.psr_threshold_ = float(0.5 * (np.percentile(pos, 10) + np.percentile(neg, 90)))
 
     def _fit_linear(self, v, i, X, y):
         p = self.patch_size
@@ -375,6 +394,7 @@ class LandmarkDetectors:
                               np.nan if self.ref_rms is None else self.ref_rms]),
             ref_shape=self.ref_shape_, canvas_size=np.array(self.canvas_size_),
             weights=self.weights_, bias=self.bias_, gain=self.gain_, trained=self.trained_,
+            psr_threshold=np.array(getattr(self, "psr_threshold_", np.nan)),
         )
         if getattr(self, "neutral_shape_", None) is not None:
             arrays["neutral_shape"] = self.neutral_shape_
@@ -416,6 +436,9 @@ class LandmarkDetectors:
             det.bias_, det.gain_ = d["bias"], d["gain"]
             det.trained_ = d["trained"]
             det.neutral_shape_ = d.get("neutral_shape")
+            thr = float(d["psr_threshold"]) if "psr_threshold" in d else float("nan")
+            if np.isfinite(thr):
+                det.psr_threshold_ = thr
             n = len(det.ref_shape_)
             if det.weights_.shape != (nv, n, ps, ps):
                 raise FileFormatError(f"{path}: detector weights have shape {det.weights_.shape}")

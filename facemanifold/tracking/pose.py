@@ -53,8 +53,8 @@ class PoseResult:
 
 
 def robust_weights(r: np.ndarray, scale: float, loss: str) -> np.ndarray:
-    """IRLS weights psi(r)/r for residual norms ``r`` (n,) at residual ``scale``."""
-    u = np.abs(r) / max(scale, 1e-12)
+    """IRLS weights psi(r)/r for residual norms ``r`` (n,) at residual ``scale`` (scalar or (n,))."""
+    u = np.abs(r) / np.maximum(scale, 1e-12)
     if loss == "l2":
         return np.ones_like(u)
     if loss == "huber":
@@ -138,6 +138,7 @@ def estimate_pose(
     min_scale: float = 0.5,
     max_iter: int = 30,
     tol: float = 1e-7,
+    groups: np.ndarray | None = None,
 ) -> PoseResult:
     """Robust Levenberg-Marquardt for eq. 10 (head pose from landmarks).
 
@@ -157,6 +158,9 @@ def estimate_pose(
         Robust loss. 'tukey' runs Huber IRLS first, then redescends (needs a sane start).
     min_scale : float
         Floor (pixels) for the robust residual scale (MAD of the residuals).
+    groups : (n,) int, optional
+        Points in different groups get their own robust scale (e.g. the landmarks and a
+        down-weighted anchor copy whose residuals live on another scale).
 
     Returns
     -------
@@ -174,6 +178,17 @@ def estimate_pose(
         raise InputError("weights must be finite, >= 0, one per point")
     if np.count_nonzero(w0 > 0) < 4:
         raise InputError(f"pose needs >= 4 weighted points, got {np.count_nonzero(w0 > 0)}")
+    gid = np.zeros(len(P), int) if groups is None else np.asarray(groups, int).ravel()
+    if gid.shape != (len(P),):
+        raise InputError("groups must hold one integer per point")
+    group_sets = [gid == g for g in np.unique(gid)]
+
+    def robust_scale(rn):
+        sc = np.empty(len(rn))
+        for m in group_sets:
+            sc[m] = max(1.4826 * _weighted_median(rn[m], w0[m]), min_scale)
+        return sc
+
     if R0 is None or t0 is None:
         sel = w0 > 0
         R, t = pnp_initial_pose(P[sel], p[sel], K, ransac=loss != "l2")
@@ -188,7 +203,7 @@ def estimate_pose(
     converged = False
     n_huber = 3 if loss == "tukey" else max_iter
     it = 0
-    scale = max(1.4826 * _weighted_median(rn, w0), min_scale)
+    scale = robust_scale(rn)
     for it in range(1, max_iter + 1):
         cur_loss = "huber" if (loss == "tukey" and it <= n_huber) else loss
         res = uv - p
@@ -221,7 +236,7 @@ def estimate_pose(
                     step_ok = True
                     break
             lam *= 10
-        scale = max(1.4826 * _weighted_median(rn, w0), min_scale)
+        scale = robust_scale(rn)
         small = (not step_ok) or (np.abs(delta[:3]).max() < tol and np.abs(delta[3:]).max() < tol * 1e3)
         if small and it > n_huber:
             converged = True
@@ -234,7 +249,7 @@ def estimate_pose(
     w = w0 * robust_weights(rn, scale, loss)
     rms = float(np.sqrt(np.sum(w * rn**2) / max(np.sum(w), 1e-12)))
     return PoseResult(R=R, t=t, rvec=rotation_to_rodrigues(R), weights=w, residuals=rn,
-                      rms=rms, scale=scale, n_iter=it, converged=converged)
+                      rms=rms, scale=float(np.median(scale)), n_iter=it, converged=converged)
 
 
 def visibility_weights(normals: np.ndarray, points: np.ndarray, R: np.ndarray, t: np.ndarray,

@@ -80,13 +80,18 @@ class TrackerConfig:
     prior_sigma: float | None = 4.0
     min_agreement: float = 0.5
     #: median peak-to-sidelobe ratio of the detectors below which the frame is lost
-    min_psr: float = 3.5
+    #: (None: the detectors' own calibrated ``psr_threshold_``, else 3.5)
+    min_psr: float | None = None
     agreement_px: float = 3.0
     min_visible: int = 10
     loss: str = "tukey"
     min_scale_px: float = 0.7
     pose_iter: int = 10
-    #: weight of the neutral-shape anchor in eq. 10 (see ``Tracker.step``); 0 disables it
+    #: 3-D points of eq. 10: 'model' (P_i = S0 + X^_i, the paper), 'neutral' (the rigid
+    #: neutral shape S0, robustly: deformed landmarks become outliers) or 'auto' ('neutral'
+    #: for NoPrior, whose X^ = X~ carries no information about the pose, else 'model')
+    pose_points: str = "auto"
+    #: weight of the neutral-shape anchor added to eq. 10 in 'model' mode; 0 disables it
     anchor: float = 0.3
 
 
@@ -148,6 +153,15 @@ class Tracker:
             raise InputError(f"detectors have {detectors.n_landmarks} landmarks, the model "
                              f"{surface.n_landmarks}")
         self.config = config or TrackerConfig()
+        mode = self.config.pose_points
+        if mode not in ("auto", "model", "neutral"):
+            raise InputError(f"pose_points must be 'auto', 'model' or 'neutral', got {mode!r}")
+        if mode == "auto":
+            mode = "neutral" if isinstance(self.prior, NoPrior) else "model"
+        self._pose_points = mode
+        self.min_psr = self.config.min_psr
+        if self.min_psr is None:
+            self.min_psr = float(getattr(detectors, "psr_threshold_", 3.5))
         self.n_expr = len(getattr(self.prior, "expressions", EXPRESSIONS))
         self.reset()
 
@@ -198,7 +212,7 @@ class Tracker:
             self._add_time("rigid_pose", time.perf_counter() - tic)
         else:
             init = initialise(frame, self.detectors, self.surface, self.K,
-                              prior_pose=self._last_pose, min_psr=cfg.min_psr)
+                              prior_pose=self._last_pose, min_psr=self.min_psr)
             self._add_time("initialise", time.perf_counter() - tic)
             if init is None:
                 self._tracking = False
@@ -236,14 +250,19 @@ class Tracker:
             # a weak (or no) prior the pose would only random-walk. A down-weighted copy of
             # the correspondences with the neutral shape (S0, robustly: deformed landmarks
             # become outliers) anchors the rigid motion.
-            P, pp, ww = S, det.points, w
-            if cfg.anchor > 0:
+            # anchor: own robust scale (group 1), so it keeps pulling while the pose lags
+            P, pp, ww, grp = S, det.points, w, None
+            if self._pose_points == "neutral":
+                P = S0
+            elif cfg.anchor > 0:
                 P = np.concatenate([S, S0])
                 pp = np.concatenate([det.points, det.points])
                 ww = np.concatenate([w, cfg.anchor * w])
+                grp = np.repeat([0, 1], n)
             try:
-                pose = estimate_pose(P, pp, self.K, R0=R, t0=t, weights=ww,
-                                     loss=cfg.loss, min_scale=cfg.min_scale_px, max_iter=cfg.pose_iter)
+                pose = estimate_pose(P, pp, self.K, R0=R, t0=t, weights=ww, groups=grp,
+                                     loss=cfg.loss, min_scale=cfg.min_scale_px,
+                                     max_iter=cfg.pose_iter)
                 R, t = pose.R, pose.t
             except InputError:
                 break
@@ -259,10 +278,10 @@ class Tracker:
         inside = (u[:, 0] >= 0) & (u[:, 0] <= W - 1) & (u[:, 1] >= 0) & (u[:, 1] <= H - 1)
         psr = float(np.median(det.psr[vis > 0])) if det is not None and vis.any() else 0.0
         self.last_psr = psr
-        success = (score >= cfg.min_agreement and psr >= cfg.min_psr
+        success = (score >= cfg.min_agreement and psr >= self.min_psr
                    and vis.sum() >= cfg.min_visible and inside.mean() >= 0.9 and t[2] > 0)
         conf = float(score * np.sum(det.confidence * vis) / max(vis.sum(), 1.0)) ** 0.5
-        conf *= min(psr / (2.0 * cfg.min_psr), 1.0)
+        conf *= min(psr / (2.0 * self.min_psr), 1.0)
         self._prev_gray = gray
         if success:
             self._tracking = True
