@@ -16,7 +16,20 @@ import numpy as np
 from facemanifold.errors import InputError
 from facemanifold.evaluation._common import pyplot, save_figure, write_json
 from facemanifold.io.atomic import atomic_open
-from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES
+from facemanifold.landmarks import (
+    BROW_LEFT,
+    BROW_RIGHT,
+    EXPRESSIONS,
+    EYE_LEFT,
+    EYE_RIGHT,
+    LANDMARK_NAMES,
+    MOUTH,
+    NOSE,
+)
+
+#: Landmark polylines drawn in the strip: (positions, closed).
+_CONTOURS = ((BROW_RIGHT, False), (BROW_LEFT, False), (NOSE[:3], False), (NOSE[3:], False),
+             (EYE_RIGHT, True), (EYE_LEFT, True), (MOUTH, True))
 
 
 def synthesize_sweep(model, expression: str, out: Path, *, frames: int = 20,
@@ -55,7 +68,10 @@ def plot_strip(P: np.ndarray, s: np.ndarray, expression: str, path: Path, proj) 
         ax.set_axis_off()
         if i >= n:
             continue
-        ax.plot(P[0, :, 0], P[0, :, 1], ".", color="0.75", ms=2)
+        for group, closed in _CONTOURS:
+            idx = list(group) + ([group[0]] if closed else [])
+            ax.plot(P[0, idx, 0], P[0, idx, 1], "-", color="0.8", lw=0.6)
+            ax.plot(P[i, idx, 0], P[i, idx, 1], "-", color="crimson", lw=0.7)
         ax.plot(P[i, :, 0], P[i, :, 1], ".", color="crimson", ms=2.5)
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(hi[1], lo[1])  # image y down
