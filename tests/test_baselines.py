@@ -71,3 +71,16 @@ def test_mixture_likelihood_floor_and_posterior():
     assert np.allclose(post, [[0.25, 0.75], [0.0, 1.0]])
     Xp = np.stack([np.zeros((2, 4)), np.ones((2, 4))], axis=1)
     assert np.allclose(posterior_mean(post, Xp)[0], 0.75)
+
+
+def test_stacked_likelihood_matches_per_manifold():
+    from facemanifold.manifold.mixture import stacked_log_likelihood
+
+    g = np.random.default_rng(5)
+    mixes = [ManifoldMixture(n_components=k, var_floor=0.01).fit(g.uniform(0, 3, 50),
+                                                                 g.normal(0, 0.3, (50, 6)))
+             for k in (1, 2, 3)]
+    X, L, F = g.normal(size=(4, 6)), g.uniform(0, 3, (4, 3)), g.normal(size=(4, 3, 6))
+    got = stacked_log_likelihood(mixes, X, L, F, noise_var=0.2)
+    want = np.column_stack([m.log_likelihood(X, L[:, c], F[:, c], 0.2) for c, m in enumerate(mixes)])
+    assert np.allclose(got, want)

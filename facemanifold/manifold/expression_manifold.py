@@ -135,10 +135,17 @@ class Curve:
         step = self.L[:, 1] - self.L[:, 0]
         self.step = np.where(step > 0, step, 1.0)  # (C,)
         self._Xf = self.X.reshape(C * K, D)
-        self._Mf = (self.H * self.step[:, None, None]).reshape(C * K, D)  # h * dX/dL
         self._Hf = self.H.reshape(C * K, D)
         self._base = np.arange(C) * K
         self._sq = np.einsum("ckd,ckd->ck", self.X, self.X)
+        # cubic Hermite segment k as a polynomial in t in [0, 1]: A0 + A1 t + A2 t^2 + A3 t^3
+        M = self.H * self.step[:, None, None]  # h * dX/dL
+        P0, P1, M0, M1 = self.X[:, :-1], self.X[:, 1:], M[:, :-1], M[:, 1:]
+        dP = P1 - P0
+        coef = np.zeros((C, K, 4, D))
+        coef[:, :-1] = np.stack([P0, M0, 3 * dP - 2 * M0 - M1, -2 * dP + M0 + M1], axis=2)
+        coef[:, -1, 0] = self.X[:, -1]
+        self._coef = coef.reshape(C * K, 4, D)
 
     @property
     def n_manifolds(self) -> int:
@@ -153,18 +160,14 @@ class Curve:
     def _hermite(self, L: np.ndarray, order: int = 0):
         """Position and (order >= 1) first and second derivatives in L, (m, C, D) each."""
         idx, t = self._locate(L)
-        P0, P1 = self._Xf[idx], self._Xf[idx + 1]
-        M0, M1 = self._Mf[idx], self._Mf[idx + 1]
-        t2 = t * t
-        t3 = t2 * t
-        dP = P1 - P0
-        # h00 P0 + h10 M0 + h01 P1 + h11 M1 with h01 = 3t^2 - 2t^3 = 1 - h00
-        X = P0 + (3 * t2 - 2 * t3) * dP + (t3 - 2 * t2 + t) * M0 + (t3 - t2) * M1
+        A = self._coef[idx]  # (m, C, 4, D)
+        A0, A1, A2, A3 = A[..., 0, :], A[..., 1, :], A[..., 2, :], A[..., 3, :]
+        X = A0 + t * (A1 + t * (A2 + t * A3))
         if order == 0:
             return X
         h = self.step[None, :, None]
-        d1 = ((6 * t - 6 * t2) * dP + (3 * t2 - 4 * t + 1) * M0 + (3 * t2 - 2 * t) * M1) / h
-        d2 = ((6 - 12 * t) * dP + (6 * t - 4) * M0 + (6 * t - 2) * M1) / (h * h)
+        d1 = (A1 + t * (2 * A2 + 3 * t * A3)) / h
+        d2 = (2 * A2 + 6 * t * A3) / (h * h)
         return X, d1, d2
 
     def evaluate(self, L: np.ndarray, *, derivative: bool = False):
@@ -183,7 +186,7 @@ class Curve:
         k0 = np.argmin(d2, axis=2)
         return self.L[np.arange(self.L.shape[0])[None], k0]
 
-    def project(self, X: np.ndarray, *, tol: float = 1e-6, max_iter: int = 20
+    def project(self, X: np.ndarray, *, tol: float = 1e-4, max_iter: int = 20
                 ) -> tuple[np.ndarray, np.ndarray]:
         """Algorithm 2 on the table for every (frame, manifold) pair at once.
 

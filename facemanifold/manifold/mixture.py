@@ -117,6 +117,29 @@ class ManifoldMixture:
         return _logsumexp(np.log(self.weights_)[None] + logx + logl, 1)
 
 
+def stacked_log_likelihood(mixtures: list[ManifoldMixture], X: np.ndarray, L: np.ndarray,
+                           f_L: np.ndarray, noise_var: float = 0.0) -> np.ndarray:
+    """Eq. 8 for C manifolds at once: X (m, D), L (m, C), f_L (m, C, D) -> (m, C).
+
+    Same values as ``mixtures[c].log_likelihood`` column by column; components are
+    padded to the largest M with zero weight.
+    """
+    C, D = len(mixtures), f_L.shape[-1]
+    M = max(len(mx.weights_) for mx in mixtures)
+    logw = np.full((C, M), -np.inf)
+    mu, sd, var = np.zeros((C, M)), np.ones((C, M)), np.ones((C, M, D))
+    for c, mx in enumerate(mixtures):
+        k = len(mx.weights_)
+        logw[c, :k], mu[c, :k], sd[c, :k], var[c, :k] = np.log(mx.weights_), mx.mu_, mx.sd_, mx.var_
+    var = var + float(noise_var)
+    R2 = (np.asarray(X)[:, None] - f_L) ** 2  # (m, C, D)
+    logx = -0.5 * np.einsum("mcd,cjd->mcj", R2, 1.0 / var) \
+        - 0.5 * np.log(var).sum(-1)[None] - 0.5 * D * _LOG2PI
+    logl = -0.5 * ((np.asarray(L)[..., None] - mu[None]) / sd[None]) ** 2 - np.log(sd)[None] \
+        - 0.5 * _LOG2PI
+    return _logsumexp(logw[None] + logx + logl, 2)
+
+
 def posterior(log_lik: np.ndarray, prior: np.ndarray | None = None) -> np.ndarray:
     """Eq. 9: P(c | X, L) from log P(X, L | c), (m, C) -> (m, C) rows summing to 1."""
     ll = np.asarray(log_lik, dtype=float)

@@ -51,7 +51,12 @@ from facemanifold.io.atomic import atomic_open
 from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES, N_LANDMARKS, SHAPE_DIM
 from facemanifold.manifold.additive import AdditiveResult, backfit
 from facemanifold.manifold.expression_manifold import Curve, ExpressionManifold
-from facemanifold.manifold.mixture import ManifoldMixture, posterior, posterior_mean
+from facemanifold.manifold.mixture import (
+    ManifoldMixture,
+    posterior,
+    posterior_mean,
+    stacked_log_likelihood,
+)
 
 FORMAT = "facemanifold.expression_model"
 VERSION = 1
@@ -255,10 +260,8 @@ class ExpressionModel:
         X = np.atleast_2d(_check_deformations(X_tilde, "X_tilde"))
         noise = self.noise_mm if noise_mm is None else float(noise_mm)
         L, X_per = self.curve_.project(X)  # Algorithm 2 on all 8 manifolds
-        ll = np.column_stack([
-            self.mixtures_[e].log_likelihood(X, L[:, c], X_per[:, c], noise**2)
-            for c, e in enumerate(EXPRESSIONS)
-        ])
+        ll = stacked_log_likelihood([self.mixtures_[e] for e in EXPRESSIONS], X, L, X_per,
+                                    noise**2)
         post = posterior(ll)
         X_hat = posterior_mean(post, X_per)
         best = np.argmax(post, axis=1)
