@@ -36,6 +36,7 @@ def _samples():
 
 
 def _latency(fn, n: int) -> float:
+    """Median wall-clock seconds per call."""
     fn()  # warm up
     times = []
     for _ in range(n):
@@ -43,6 +44,15 @@ def _latency(fn, n: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def _cpu_per_call(fn, n: int) -> float:
+    """CPU seconds of this process per call (robust to other processes on shared cores)."""
+    fn()
+    c0 = time.process_time()
+    for _ in range(n):
+        fn()
+    return (time.process_time() - c0) / n
 
 
 def run() -> list[dict]:
@@ -53,6 +63,7 @@ def run() -> list[dict]:
     g = np.random.default_rng(0)
     X = deformation("joy", 0.6) + g.normal(0.0, 0.7, 126)
     infer_s = _latency(lambda: model.infer(X, noise_mm=0.7), 200)
+    infer_cpu = _cpu_per_call(lambda: model.infer(X, noise_mm=0.7), 200)
     proj_s = _latency(lambda: model.curve_.project(X[None]), 200)
     trav_s = _latency(lambda: [model.project_on(e, X, method="traverse") for e in EXPRESSIONS], 3)
     batch = np.repeat(X[None], 1600, axis=0) + g.normal(0.0, 0.7, (1600, 126))
@@ -68,6 +79,8 @@ def run() -> list[dict]:
          "target": "<= 10 s"},
         {"name": "infer one frame: Alg. 2 x 8 + eq. 8-9 + eq. 11", "value": 1e3 * infer_s,
          "unit": "ms", "target": "<= 5 ms"},
+        {"name": "infer one frame, CPU time", "value": 1e3 * infer_cpu, "unit": "ms",
+         "target": "<= 5 ms"},
         {"name": "Alg. 2 x 8 on one frame (table, projection only)", "value": 1e3 * proj_s,
          "unit": "ms", "target": "<= 5 ms"},
         {"name": "infer, batch of 1600 frames, per frame", "value": 1e3 * batch_s, "unit": "ms",
