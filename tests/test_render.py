@@ -357,7 +357,10 @@ def test_occluded_by_triangles_depth_and_coverage():
         [10.0, 0.0, 500.3],  # on the square itself (within eps): visible
         [0.0, 10.0, 501.0],  # 1 mm behind it: hidden
     ])
-    np.testing.assert_array_equal(occluded_by_triangles(P, V, T), [True, False, True, False, False, True])
+    np.testing.assert_array_equal(occluded_by_triangles(P, V, T, eps_mm=0.5),
+                                  [True, False, True, False, False, True])
+    # the default tolerance (2 mm along the line of sight) lets the point 1 mm behind through
+    assert not occluded_by_triangles(P, V, T)[5]
     # a triangle behind the camera never occludes; no triangles -> nothing hidden
     Vb = V * [1, 1, -1]
     assert not occluded_by_triangles(P, Vb, T).any()
@@ -386,4 +389,4 @@ def test_occluded_by_triangles_depth_and_coverage():
         hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t * d[2] < p[2] - 0.5)
         brute[k] = hit.any()
     assert 5 < brute.sum() < 40
-    np.testing.assert_array_equal(occluded_by_triangles(Ps, Vs, np.asarray(m.faces)), brute)
+    np.testing.assert_array_equal(occluded_by_triangles(Ps, Vs, np.asarray(m.faces), eps_mm=0.5), brute)

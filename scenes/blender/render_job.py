@@ -47,7 +47,9 @@ QUALITY = {
     "eval": {"samples": 5, "denoise": False, "bounces": (4, 2, 2)},
 }
 MARKER_SAMPLES = 16
-VISIBILITY_EPS_MM = 0.5  # a landmark is visible if nothing is hit before (distance - this)
+# A landmark is visible unless something lies more than this far in front of it along the line
+# of sight: a corner tucked a millimetre into a lid crease still counts as seen.
+VISIBILITY_EPS_MM = 2.0
 FACE_MODULE_ENV = "FACEMANIFOLD_FACE_BUILDER"  # dev/test override of the face module
 
 
