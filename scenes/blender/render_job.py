@@ -279,12 +279,22 @@ def occluded_by_triangles(points_cam: np.ndarray, verts_cam: np.ndarray, tris: n
     if len(T) == 0:
         return out
     z = V[:, 2]
+    front = z > 1e-6
+    q = V[:, :2] / np.where(front, z, 1.0)[:, None]
+    pq = P[:, :2] / P[:, 2:3]
+    plo, phi = pq.min(axis=0), pq.max(axis=0)
+    # cull with per-vertex bit flags, gathered once per corner: a triangle is kept if it is wholly
+    # in front of the camera, has a corner nearer than the farthest point, and is not wholly on
+    # one side of the points' bounding box (exact: no triangle that could cover a point is lost)
+    flags = (front.astype(np.uint8)
+             | ((z < P[:, 2].max() - eps_mm) << 1).astype(np.uint8)
+             | ((q[:, 0] < plo[0]) << 2).astype(np.uint8) | ((q[:, 0] > phi[0]) << 3).astype(np.uint8)
+             | ((q[:, 1] < plo[1]) << 4).astype(np.uint8) | ((q[:, 1] > phi[1]) << 5).astype(np.uint8))
+    fa, fb, fc = flags[T[:, 0]], flags[T[:, 1]], flags[T[:, 2]]
+    f_all, f_any = fa & fb & fc, fa | fb | fc
+    T = T[((f_all & 1) != 0) & ((f_any & 2) != 0) & ((f_all & 0b111100) == 0)]
     # elementwise minima: numpy's axis-1 reductions over 3 columns are ~10x slower
     zmin = np.minimum(np.minimum(z[T[:, 0]], z[T[:, 1]]), z[T[:, 2]])
-    T = T[(zmin > 1e-6) & (zmin < P[:, 2].max() - eps_mm)]  # wholly in front, near enough
-    zmin = np.minimum(np.minimum(z[T[:, 0]], z[T[:, 1]]), z[T[:, 2]])
-    q = V[:, :2] / z[:, None]
-    pq = P[:, :2] / P[:, 2:3]
     qa, qb, qc = q[T[:, 0]], q[T[:, 1]], q[T[:, 2]]
     lo = np.minimum(np.minimum(qa, qb), qc)
     hi = np.maximum(np.maximum(qa, qb), qc)
@@ -452,9 +462,9 @@ def run_job(args) -> None:
     render_cpu: list[float] = []  # process CPU seconds (all threads): robust on a busy machine
     cpu_gt = 0.0
     self_check_mm = 0.0
+    c_loop = time.process_time()  # (process_time is slow with Blender's threads: not per frame)
     for f in range(n_frames):
         t0 = time.perf_counter()
-        c0 = time.process_time()
         R, t = R_all[f], t_all[f]
         rig.root.matrix_world = Matrix(cv.root_matrix_world(R, t, R_CAM, T_CAM).tolist())
         rig.set_activations({e: float(act_all[f, k]) for k, e in enumerate(EXPRESSIONS)})
@@ -485,16 +495,17 @@ def run_job(args) -> None:
         L3h.append(X_head)
         VIS.append(vis)
         t1 = time.perf_counter()
-        c1 = time.process_time()
         t_gt += t1 - t0
-        cpu_gt += c1 - c0
         if render:
+            c1 = time.process_time()
             scene.render.filepath = str(frames_dir / f"{f:05d}.png")
             bpy.ops.render.render(write_still=True)
             render_times.append(time.perf_counter() - t1)
             render_cpu.append(time.process_time() - c1)
             t_render += render_times[-1]
         emit("progress", f + 1, n_frames)
+    if not render:  # CPU seconds of the ground-truth loop (robust on a busy machine)
+        cpu_gt = time.process_time() - c_loop
 
     verts, faces = rig.neutral_mesh_head_mm()
     lm_idx = [int(i) for i in np.asarray(rig.landmark_vertex_indices)]
@@ -568,7 +579,7 @@ def run_job(args) -> None:
             "render_per_frame": t_render / n_frames if render else None,
             "render_frames": [round(x, 4) for x in render_times],
             "render_frames_cpu": [round(x, 4) for x in render_cpu],
-            "ground_truth_cpu_per_frame": cpu_gt / n_frames,
+            "ground_truth_cpu_per_frame": cpu_gt / n_frames if not render else None,
             "video_encode": t_video,
             "total": time.perf_counter() - t_start,
         },
