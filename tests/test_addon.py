@@ -661,35 +661,52 @@ def test_closed_loop_render_track_import(addon, tmp_path, monkeypatch):
 # --------------------------------------------------------------------------- installed zip
 CHILD = r"""
 import json, os, sys
-sys.path.insert(0, os.environ["FM_TESTS"])
+# Stock Blender: no facemanifold, no scipy, no repository packages. Refuse them all.
+class _Stock:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("facemanifold", "scipy", "scenes", "blender_addon"):
+            raise ModuleNotFoundError(f"No module named {name!r} (stock Blender)", name=name)
+        return None
+sys.meta_path.insert(0, _Stock())
 import numpy as np
-import bpy, addon_utils
+import bpy
+want = json.loads(open(os.environ["FM_WANT"]).read())
 out = {}
-handlers = {h: len(getattr(bpy.app.handlers, h)) for h in dir(bpy.app.handlers) if not h.startswith("_") and isinstance(getattr(bpy.app.handlers, h), list)}
+def handler_counts():
+    hs = bpy.app.handlers
+    return {h: len(getattr(hs, h)) for h in dir(hs) if not h.startswith("_") and isinstance(getattr(hs, h), list)}
+handlers = handler_counts()
 res = bpy.ops.extensions.package_install_files(filepath=os.environ["FM_ZIP"], repo="user_default", enable_on_install=True)
 out["install"] = sorted(res)
 mod = "bl_ext.user_default.facemanifold"
-out["enabled"] = mod in {m for m in bpy.context.preferences.addons.keys()}
+out["enabled"] = mod in bpy.context.preferences.addons.keys()
 out["scene_prop"] = hasattr(bpy.types.Scene, "facemanifold")
+out["panel"] = getattr(getattr(bpy.types, "VIEW3D_PT_facemanifold", None), "bl_category", None)
 out["vendored"] = sys.modules[mod + "._compat"].HAVE_VENDOR
-import test_addon as T
+bake = sys.modules[mod + ".bake"]
 bpy.ops.wm.read_homefile(use_empty=True)
 sc = bpy.context.scene
 ran = {}
-if os.environ.get("FM_HAVE_FACE") == "1":
-    ran["add_face"] = sorted(bpy.ops.facemanifold.add_face())
-ob, P, idx = T.make_face()
+ran["add_face"] = sorted(bpy.ops.facemanifold.add_face())
+skin = bpy.context.active_object
 ran["load_model"] = sorted(bpy.ops.facemanifold.load_model(filepath=os.environ["FM_MODEL"]))
 out["backend"] = sys.modules[mod + ".operators"].MODELS[os.environ["FM_MODEL"]].backend
-sc.facemanifold.surprise = 0.5
-got = T.head_mm(ob)[idx] - P[idx]
-out["err_mm"] = float(np.linalg.norm(got - T.truth("surprise", 0.5), axis=1).max())
+idx = bake.landmark_indices(skin)
+P = bake.to_head(skin, bake.rest_local(skin))
+errs = []
+for e, s, d in want:
+    setattr(sc.facemanifold, e, s)
+    Q = bake.to_head(skin, bake.evaluated_local(skin))
+    errs.append(float(np.linalg.norm(Q[idx] - P[idx] - np.array(d), axis=1).max()))
+    setattr(sc.facemanifold, e, 0.0)
+out["err_mm"] = max(errs)
 sc.frame_set(1)
 ran["synthesize"] = sorted(bpy.ops.facemanifold.synthesize(expression="joy", frames=11))
 cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam")); sc.collection.objects.link(cam); sc.camera = cam
-bpy.context.view_layer.objects.active = ob
+bpy.context.view_layer.objects.active = skin
 ran["import_track"] = sorted(bpy.ops.facemanifold.import_track(filepath=os.environ["FM_TRACK"]))
 out["ran"] = ran
+out["loaded"] = sorted(m for m in sys.modules if m.split(".")[0] in ("facemanifold", "scipy", "scenes"))
 bpy.ops.preferences.addon_disable(module=mod)
 out["after_disable"] = {
     "scene_prop": hasattr(bpy.types.Scene, "facemanifold"),
@@ -697,34 +714,46 @@ out["after_disable"] = {
                              "FACEMANIFOLD_OT_synthesize", "FACEMANIFOLD_OT_import_track", "VIEW3D_PT_facemanifold")
                 if hasattr(bpy.types, c)],
     "ops": [o for o in dir(bpy.ops.facemanifold)],
-    "handlers": {h: len(getattr(bpy.app.handlers, h)) for h in handlers if len(getattr(bpy.app.handlers, h)) != handlers[h]},
+    "handlers": {h: n for h, n in handler_counts().items() if n != handlers.get(h)},
     "enabled": mod in bpy.context.preferences.addons.keys(),
 }
 print("RESULT " + json.dumps(out))
 """
 
 
-def test_built_zip_installs_enables_runs_and_unregisters_cleanly(blender_env):
+def test_built_zip_installs_enables_runs_and_unregisters_cleanly(blender_env, real_model):
+    """The zip from ``facemanifold addon build`` validates with Blender's extension CLI,
+    installs and enables headless, and runs every operator in a Python that has neither
+    facemanifold nor scipy (stock Blender): vendored face builder, numpy-only model reader."""
+    import bpy
+
     from facemanifold.addon import build_addon_zip
 
     tmp = blender_env
     z = build_addon_zip(tmp / "dist")
-    model = write_fake_model(tmp / "model.npz")
+    cli = Path(bpy.utils.system_resource("SCRIPTS")) / "addons_core" / "bl_pkg" / "cli" / "blender_ext.py"
+    val = subprocess.run([sys.executable, str(cli), "validate", str(z)], capture_output=True, text=True,
+                         timeout=60)
+    assert val.returncode == 0, val.stdout + val.stderr
+    model, path = real_model
+    want = []
+    for e, s in (("surprise", 0.37), ("blink_left", 1.0), ("joy", 0.81)):
+        d = model.synthesize(e, s * model.L_max[e]) - model.synthesize(e, 0.0)
+        want.append((e, s, d.reshape(42, 3).tolist()))
+    (tmp / "want.json").write_text(json.dumps(want))
     track = write_track(tmp / "track.csv", [[0, 0, 650, np.pi, 0, 0]] * 3, [np.full(8, 0.3)] * 3, [1, 1, 1])
-    have_face = (REPO / "scenes" / "blender" / "face_builder.py").is_file()
-    env = dict(os.environ, FM_TESTS=str(REPO / "tests"), FM_ZIP=str(z), FM_MODEL=str(model),
-               FM_TRACK=str(track), FM_HAVE_FACE="1" if have_face else "0",
-               FACEMANIFOLD_ADDON_BACKEND="table", PYTHONPATH=str(REPO))
+    env = {k: v for k, v in os.environ.items() if k not in ("FACEMANIFOLD_ADDON_BACKEND", "PYTHONPATH")}
+    env.update(FM_ZIP=str(z), FM_MODEL=str(path), FM_TRACK=str(track), FM_WANT=str(tmp / "want.json"))
     proc = subprocess.run([sys.executable, "-c", textwrap.dedent(CHILD)], env=env, cwd=tmp,
                           capture_output=True, text=True, timeout=240)
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
     assert proc.returncode == 0 and line, proc.stdout[-3000:] + proc.stderr[-3000:]
     out = json.loads(line[0][7:])
     assert out["install"] == ["FINISHED"] and out["enabled"] and out["scene_prop"] and out["vendored"]
-    assert out["backend"] == "table"
-    assert out["err_mm"] <= TOL_MM
-    assert out["ran"] and all(v == ["FINISHED"] for v in out["ran"].values()), out["ran"]
-    assert {"load_model", "synthesize", "import_track"} <= set(out["ran"])
-    assert have_face == ("add_face" in out["ran"])
+    assert out["panel"] == "Face Manifold"
+    assert out["backend"] == "table" and out["loaded"] == []  # numpy only
+    assert out["err_mm"] <= TOL_MM, out["err_mm"]
+    assert set(out["ran"]) == {"add_face", "load_model", "synthesize", "import_track"}
+    assert all(v == ["FINISHED"] for v in out["ran"].values()), out["ran"]
     assert out["after_disable"] == {"scene_prop": False, "classes": [], "ops": [], "handlers": {}, "enabled": False}
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
