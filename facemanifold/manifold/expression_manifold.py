@@ -247,7 +247,9 @@ class ExpressionManifold:
     n_curve : int
         Nodes of the Algorithm-1 table.
     alpha : float
-        Initial step length of the traversals (eq. 5, Algorithms 1-2).
+        Step length alpha^k of Algorithm 1 (the geodesic walks of eq. 5 and the live
+        Algorithm 2 start with the full tangential step, alpha = 1); every traversal
+        halves its step when the saliency drops (``saliency_drop``).
     saliency_drop : float
         A step is halved when the saliency at the new point falls below this
         fraction of the saliency at the current point (paper section 3.1).
