@@ -84,22 +84,31 @@ Function Approximation using Tensor Voting", JMLR 11, 2010.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
-from scipy.spatial import cKDTree
 
 from facemanifold.errors import InputError, NotFittedError
+
+# scipy is imported lazily (fit, KD-tree search, the exact solver's LAPACK calls): the
+# query path with the fast solver and brute-force search is numpy-only (stock Blender).
 
 __all__ = ["TensorVoting", "TensorVotingQuery", "tensor_voting"]
 
 DEFAULT_SIGMA_NEIGHBOR = 16
 DEFAULT_MAX_DIM = 8
-_TANGENT_TOL = 1e-9  # |v_n| / l below this: the receiver lies in the voter's tangent space
+_TANGENT_TOL = 1e-6  # |v_n| / l below this: the receiver lies in the voter's tangent space
+# (|v_n| comes from l^2 - |v_t|^2, whose rounding floor is ~sqrt(eps) ~ 1e-8; the vote is
+# continuous at v_n -> 0, so treating sin(theta) < 1e-6 as 0 changes it by O(1e-6))
 _GRAM_JITTER = 1e-11  # keeps the Cholesky of a rank-deficient Gram matrix defined
 _BALL_CHUNK = 256
 _BRUTE_FORCE_MAX = 4000  # samples up to which queries find voters by brute force
+_DENSE_MAX_DIM = 24  # fast solver: form and decompose the D x D tensor up to this D
+_FAST_TOL = 1e-4  # fast solver: block residual / eigen-gap at convergence
+_FAST_MAX_ITER = 6  # fast solver: subspace iterations before the exact fallback
+_SIN_45 = math.sqrt(0.5)  # curved votes for theta <= 45 degrees
+_SOLVERS = ("fast", "exact")
 
 
 @dataclass(frozen=True)
@@ -160,6 +169,8 @@ class TensorVoting:
         Largest intrinsic dimension considered; None: ``min(D - 1, 8)``.
     curvature_penalty : float
         Dimensionless curvature weight of the curved-vote decay (module docstring).
+    solver : {"fast", "exact"}
+        Default eigen-solver of ``query`` (see there); ``fit`` always solves exactly.
 
     Attributes
     ----------
@@ -198,6 +209,7 @@ class TensorVoting:
         radius: float = 3.0,
         max_dim: int | None = None,
         curvature_penalty: float = 1.0,
+        solver: str = "fast",
     ) -> None:
         self.sigma = sigma
         self.k = k
@@ -205,6 +217,7 @@ class TensorVoting:
         self.radius = radius
         self.max_dim = max_dim
         self.curvature_penalty = curvature_penalty
+        self.solver = solver
 
     # ------------------------------------------------------------------ fit
     def fit(self, X: np.ndarray) -> TensorVoting:
@@ -227,6 +240,8 @@ class TensorVoting:
             raise InputError(f"X needs an ambient dimension D >= 2, got D = {n_dim}")
         self._check_params(n_dim)
         max_dim = min(n_dim - 1, DEFAULT_MAX_DIM) if self.max_dim is None else int(self.max_dim)
+
+        from scipy.spatial import cKDTree
 
         tree = cKDTree(X)
         sigma = self._resolve_sigma(X, tree)
@@ -266,6 +281,7 @@ class TensorVoting:
         self.dimensions_ = dims
         self.saliency_ = _gap(eigenvalues, dims)
         self._sample_tangents = tangents
+        self._xe = np.stack([X, self._tan1], axis=1)  # fast solver: [x_j, e_j] rows
         return self
 
     def tangents_at_samples(self, dim: int | None = None) -> np.ndarray:
@@ -286,7 +302,9 @@ class TensorVoting:
         return self._sample_tangents[:, :, :d].copy()
 
     # ---------------------------------------------------------------- query
-    def query(self, Y: np.ndarray, dim: int | None = None) -> TensorVotingQuery:
+    def query(
+        self, Y: np.ndarray, dim: int | None = None, *, solver: str | None = None
+    ) -> TensorVotingQuery:
         """Votes received at new points (zero-tensor receivers).
 
         Parameters
@@ -296,6 +314,14 @@ class TensorVoting:
         dim : int or None
             Tangent dimension to report (``1 .. max_dim_``). None: estimate it per
             point and return ``max(dimensions)`` tangent columns.
+        solver : {"fast", "exact"} or None
+            Eigen-solver; None: the ``solver`` given at construction. "exact"
+            decomposes the ``r x r`` projected tensor (LAPACK). "fast" (used only
+            with ``dim`` given) runs a block subspace iteration on the ``dim + 1``
+            smallest eigenpairs, applied through the vote factors and
+            warm-started from the nearest sample's tangents, falling back to
+            "exact" if it has not converged in a few steps; it agrees with "exact"
+            to about 1e-6 (tangent angle in radians, relative saliency).
 
         Returns
         -------
@@ -324,29 +350,35 @@ class TensorVoting:
             )
         if not np.isfinite(Y).all():
             raise InputError("Y contains NaN or inf")
+        solver = _check_solver(self.solver if solver is None else solver)
         n_vec = self.max_dim_ if dim is None else self._check_dim(dim)
         q = self.max_dim_ + 1 if dim is None else n_vec + 1
+        fast = solver == "fast" and dim is not None
         m = Y.shape[0]
         eigenvalues = np.empty((m, q))
         vectors = np.empty((m, self.X_.shape[1], n_vec))
         n_voters = np.empty(m, dtype=int)
+        nearest = np.empty(m, dtype=int)
         for i in range(m):
-            vid = self._voters(Y[i])
+            vid, nearest[i] = self._search(Y[i])
             n_voters[i] = vid.size
             if vid.size == 0:
-                nearest = self._tree.query(Y[i])[1]
                 eigenvalues[i] = 0.0
-                vectors[i] = self._sample_tangents[nearest, :, :n_vec]
+                vectors[i] = self._sample_tangents[nearest[i], :, :n_vec]
                 continue
-            eigenvalues[i], vectors[i] = self._receive(Y[i], vid, q, n_vec)
+            result = self._receive_fast(Y[i], vid, nearest[i], q, n_vec) if fast else None
+            if result is None:
+                result = self._receive(Y[i], vid, q, n_vec)
+            eigenvalues[i], vectors[i] = result
         if dim is None:
             dims = _dimension_from_eigenvalues(eigenvalues)
-            for i in np.flatnonzero(n_voters == 0):
-                dims[i] = self.dimensions_[self._tree.query(Y[i])[1]]
+            empty = n_voters == 0
+            dims[empty] = self.dimensions_[nearest[empty]]
             vectors = vectors[:, :, : int(dims.max())]
+            saliency = _gap(eigenvalues, dims)
         else:
             dims = np.full(m, n_vec, dtype=int)
-        saliency = _gap(eigenvalues, dims)
+            saliency = eigenvalues[:, n_vec] - eigenvalues[:, n_vec - 1]
         return TensorVotingQuery(
             tangents=vectors,
             dimensions=dims,
@@ -358,18 +390,25 @@ class TensorVoting:
     # ------------------------------------------------------------- internals
     def _voters(self, y: np.ndarray) -> np.ndarray:
         """Indices of the ``max_voters`` nearest samples within ``radius * sigma``."""
+        return self._search(y)[0]
+
+    def _search(self, y: np.ndarray) -> tuple[np.ndarray, int]:
+        """Voter indices (``_voters``) and the index of the nearest sample."""
         k = self._max_voters
         upper = self.radius * self.sigma_
         if self._sq_norms is None:
             dist, idx = self._tree.query(y, k=k, distance_upper_bound=upper)
-            return np.atleast_1d(idx)[np.atleast_1d(dist) <= upper]
+            dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
+            nearest = int(idx[0]) if dist[0] <= upper else int(self._tree.query(y)[1])
+            return idx[dist <= upper], nearest
         # Brute force beats a KD-tree in high dimension for a few thousand samples.
         d2 = self._sq_norms - 2.0 * (self.X_ @ y)
         d2 += y @ y
         if k < d2.size:
             near = np.argpartition(d2, k - 1)[:k]
-            return near[d2[near] <= upper * upper]
-        return np.flatnonzero(d2 <= upper * upper)
+            d2 = d2[near]
+            return near[d2 <= upper * upper], int(near[d2.argmin()])
+        return np.flatnonzero(d2 <= upper * upper), int(d2.argmin())
 
     def _check_params(self, n_dim: int) -> None:
         if self.sigma is not None:
@@ -385,6 +424,7 @@ class TensorVoting:
             raise InputError(f"max_dim must be in 1 .. D-1 = {n_dim - 1}, got {self.max_dim!r}")
         if not np.isfinite(self.curvature_penalty) or self.curvature_penalty < 0:
             raise InputError(f"curvature_penalty must be >= 0, got {self.curvature_penalty!r}")
+        _check_solver(self.solver)
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "X_"):
@@ -397,7 +437,7 @@ class TensorVoting:
             )
         return int(dim)
 
-    def _resolve_sigma(self, X: np.ndarray, tree: cKDTree) -> float:
+    def _resolve_sigma(self, X: np.ndarray, tree) -> float:
         if self.sigma is not None:
             return float(self.sigma)
         k = min(int(self.k), X.shape[0] - 1)
@@ -475,12 +515,30 @@ class TensorVoting:
         rows = np.zeros((n, int(ball_dims.max()) + 1, n_dim))
         rows[:, 1:] = top[:, :, : rows.shape[1] - 1].transpose(0, 2, 1)
         self._voter_rows = rows
+        # Fast-solver views: 1-D tangent rows and the two component weights.
+        self._tan1 = np.ascontiguousarray(top[:, :, 0])
+        self._g = np.ascontiguousarray(self._voter_weights[:, :2])
+        self._all_dim1 = bool((ball_dims == 1).all())
+        self._kappa_coef = 4.0 * sigma**2 * self.curvature_penalty
 
     def _receive(self, y, vid, q, n_vec):
         """Accumulate the oriented votes of samples ``vid`` at ``y`` (a zero tensor).
 
         Returns the ``q`` smallest eigenvalues (ascending) and the eigenvectors of
-        the ``n_vec`` smallest, (D, n_vec).
+        the ``n_vec`` smallest, (D, n_vec). The exact solver.
+        """
+        U, blocks, a = self._votes(y, vid)
+        if U.shape[0] < U.shape[1]:
+            result = _low_rank_eigen(U, blocks, a, q, n_vec)
+            if result is not None:
+                return result
+        return _dense_eigen(U, blocks, a, q, n_vec)
+
+    def _votes(self, y, vid):
+        """The received tensor as ``a I + U^T S U``: rows ``U`` (r, D), blocks (m, w, w), ``a``.
+
+        ``U`` holds per voter the rows ``[vhat, e_1 .. e_tmax]``; ``S`` is
+        block-diagonal with the (negative semi-definite) ``blocks``.
         """
         width = self._voter_dims[vid].max() + 1
         rows = self._voter_rows[vid, :width]  # (m, width, D): [vhat, e_1 .. e_tmax]
@@ -542,14 +600,117 @@ class TensorVoting:
         blocks[:, _DIAG[width][0], _DIAG[width][1]] -= diag
 
         rows[:, 0] = offsets / safe_length[:, None]
-        r = m * width
-        U = rows.reshape(r, rows.shape[2])
-        n_dim = U.shape[1]
-        if r < n_dim:
-            result = _low_rank_eigen(U, blocks, a, q, n_vec)
-            if result is not None:
-                return result
-        return _dense_eigen(U, blocks, a, q, n_vec)
+        return rows.reshape(m * width, rows.shape[2]), blocks, a
+
+    def _votes_dim1(self, y, vid):
+        """``_votes`` for voters that are all 1-D, factored as ``T = a I - F^T F``.
+
+        Per voter ``j`` the vote is ``a_j I - [nhat_j, e_j] B_j [nhat_j, e_j]^T``
+        with ``nhat_j`` the unit normal part of the offset (taken as 0 where the
+        receiver lies on the voter's tangent line), ``e_j`` its tangent and ``B_j``
+        the positive semi-definite 2 x 2 block ``w0 vhat vhat^T + w1 I - DF c c^T``
+        in that orthonormal basis; ``F`` (2m, D) stacks ``([nhat_j, e_j] L_j)^T``,
+        ``B_j = L_j L_j^T`` (``nhat_j`` enters through ``v_j`` and ``e_j``: the rows of
+        ``F`` are mixed from the gathered ``[v_j, e_j]`` in one batched product).
+        Same votes as ``_votes``, in fewer operations.
+
+        Returns ``F``, ``a`` and ``sum_j B_j[0, 0] nhat_j`` (a start vector for the
+        second eigenvector: the normals the votes share).
+        """
+        m = vid.size
+        buf = self._xe.take(vid, axis=0)  # (m, 2, D): [x_j, e_j]
+        V = buf[:, 0]
+        E = buf[:, 1]
+        np.subtract(y, V, out=V)
+        # l2, p and s as in `_votes` (same operations: the same rounding where the
+        # receiver is within rounding of the voter's tangent line, s ~ _TANGENT_TOL).
+        l2 = np.einsum("md,md->m", V, V)
+        p = np.matmul(E[:, None, :], V[:, :, None]).ravel()
+        length = np.sqrt(l2)
+        length[l2 == 0] = 1.0  # l = 0: p = cp = s = 0 and v = 0 rows
+        inv_l = 1.0 / length
+        s = l2 - p * p
+        np.maximum(s, 0.0, out=s)
+        np.sqrt(s, out=s)
+        s /= length  # sin(theta) of the 1-D component
+        np.minimum(s, 1.0, out=s)
+        s2 = s * s
+        cp = p * inv_l  # signed cos(theta)
+        neg_l2 = l2 * -self._inv_sigma2
+        w = self._g.take(vid, axis=0)
+        w *= np.exp(neg_l2)[:, None]  # (m, 2): [w0, w1]
+        a = float(w.sum())
+        w0, w1 = w.T
+        oriented = s > _TANGENT_TOL
+        inv_vn = np.divide(inv_l, s, where=oriented, out=np.zeros(m))  # nhat = (v - p e) inv_vn
+        # B = w1 I + w0/2 [1 - C, S; S, 1 + C] - DF/2 [1 + C4, -S4; -S4, 1 - C4] with
+        # C = cos(2 theta), S = sin(2 theta) sign(p), C4, S4 those of 4 theta.
+        cos2 = 2.0 * cp * cp - 1.0  # = 1 - 2 s^2; -1 at l = 0, which drops w0
+        sin2 = 2.0 * s * cp
+        h0 = 0.5 * w0
+        base = w1 + h0
+        diff = h0 * cos2
+        b01 = h0 * sin2
+        curved = oriented & (s <= _SIN_45)
+        # DF = g1 exp(-(theta/s)^2 l^2/sigma^2 - c' s^2/l^2) = w1 exp(-l^2/sigma^2 (ratio^2 - 1) ...)
+        ratio = np.arcsin(s) / np.maximum(s, _TANGENT_TOL)
+        ratio *= ratio
+        ratio -= 1.0
+        ratio *= neg_l2
+        ratio -= self._kappa_coef * s2 * (inv_l * inv_l)
+        half_df = np.exp(ratio)
+        half_df *= 0.5 * w1 * curved
+        base -= half_df
+        diff += half_df * (2.0 * cos2 * cos2 - 1.0)
+        b01 += (2.0 * half_df) * (cos2 * sin2)
+        b00 = base - diff
+        b11 = base + diff
+        # F_j = L_j^T [nhat; e] = [[l00 inv_vn, -l00 inv_vn p], [l10 inv_vn, l11 - l10 inv_vn p]] [v; e]
+        # with B_j = L_j L_j^T, L_j lower triangular.
+        c_v = b00 * inv_vn
+        start = c_v @ V - (c_v * p) @ E  # sum_j b00_j nhat_j
+        l00 = np.sqrt(np.maximum(b00, 0.0))
+        l10 = np.divide(b01, l00, where=l00 > 0, out=np.zeros(m))
+        l11 = np.sqrt(np.maximum(b11 - l10 * l10, 0.0))
+        alpha = l00 * inv_vn
+        mix = np.stack((alpha, l10 - alpha * p, np.zeros(m), l11), axis=1)
+        F = np.matmul(mix.reshape(m, 2, 2), buf)
+        return F.reshape(2 * m, y.size), a, start
+
+    def _receive_fast(self, y, vid, nearest, q, n_vec):
+        """``_receive`` by subspace iteration warm-started at sample ``nearest``.
+
+        None when the iteration does not converge (the caller then solves exactly).
+        """
+        if self._all_dim1 or (self._voter_dims[vid] == 1).all():
+            F, a, second = self._votes_dim1(y, vid)
+        else:
+            U, blocks, a = self._votes(y, vid)
+            lam, vec = np.linalg.eigh(-blocks)  # -S = F^T F per voter
+            roots = np.sqrt(np.maximum(lam, 0.0))
+            m, width, _ = blocks.shape
+            F = np.matmul((vec * roots[:, None, :]).transpose(0, 2, 1), U.reshape(m, width, -1))
+            F = F.reshape(m * width, -1)
+            second = -blocks[:, 0, 0] @ U[::width]  # weighted unit offsets
+        n_dim = F.shape[1]
+        if n_dim <= _DENSE_MAX_DIM:
+            w, vecs = np.linalg.eigh(F.T @ F)
+            values = a - w[::-1][:q]
+            if q > n_dim:
+                values = np.concatenate([values, np.full(q - n_dim, values[-1])])
+            return values, vecs[:, ::-1][:, :n_vec]
+        if q == 2:
+            result = _top_two(F, self._sample_tangents[nearest, :, 0], second)
+        else:
+            cols = min(q, self.max_dim_)
+            start = self._sample_tangents[nearest, :, :cols]
+            if cols < q:  # dim == max_dim: complete the block
+                start = np.column_stack([start, second])
+            result = _top_subspace(F, np.linalg.qr(start)[0].T, n_vec)
+        if result is None:
+            return None
+        mu, vectors = result
+        return a - mu, vectors
 
 
 def _low_rank_eigen(U, blocks, a, q, n_vec):
@@ -562,18 +723,29 @@ def _low_rank_eigen(U, blocks, a, q, n_vec):
     """
     r, n_dim = U.shape
     m, width, _ = blocks.shape
+    lapack = _lapack()
     gram = U @ U.T
     gram.flat[:: r + 1] += _GRAM_JITTER
-    chol, info = lapack.dpotrf(gram, lower=1, clean=1, overwrite_a=1)
-    if info != 0:
-        return None
+    if lapack is None:  # numpy only: full decompositions
+        try:
+            chol = np.linalg.cholesky(gram)
+        except np.linalg.LinAlgError:
+            return None
+    else:
+        chol, info = lapack.dpotrf(gram, lower=1, clean=1, overwrite_a=1)
+        if info != 0:
+            return None
     small = chol.T @ np.matmul(blocks, chol.reshape(m, width, r)).reshape(r, r)
     n_small = min(q, r)
     if n_vec > n_small:
         return None
-    mu, z, _, _, info = lapack.dsyevr(
-        small, compute_v=1, range="I", il=1, iu=n_small, overwrite_a=1
-    )
+    if lapack is None:
+        mu, z = np.linalg.eigh(small)
+        info = 0
+    else:
+        mu, z, _, _, info = lapack.dsyevr(
+            small, compute_v=1, range="I", il=1, iu=n_small, overwrite_a=1
+        )
     if info != 0 or mu[n_vec - 1] >= -1e-12 * max(abs(a), 1.0):
         return None
     mu = mu[:n_small]
@@ -582,10 +754,89 @@ def _low_rank_eigen(U, blocks, a, q, n_vec):
         values = a + np.minimum(mu, 0.0)
     else:
         values = np.sort(np.concatenate([mu, np.zeros(n_dim - r)]))[:q] + a
-    coef, info = lapack.dtrtrs(chol, z[:, :n_vec], lower=1, trans=1)
+    if lapack is None:
+        coef = np.linalg.solve(chol.T, z[:, :n_vec])
+    else:
+        coef, info = lapack.dtrtrs(chol, z[:, :n_vec], lower=1, trans=1)
     vectors = U.T @ coef
     vectors /= np.sqrt(np.einsum("dk,dk->k", vectors, vectors))
     return values, vectors
+
+
+@functools.lru_cache(maxsize=1)
+def _lapack():
+    """scipy.linalg.lapack, or None without scipy (then numpy's full solvers are used)."""
+    try:
+        from scipy.linalg import lapack
+    except ImportError:
+        return None
+    return lapack
+
+
+def _top_two(F, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
+    """The two largest eigenpairs of ``W = F^T F`` by subspace iteration (the dim=1 case).
+
+    Starts from ``W [first, second]`` (the first step needs no orthonormal start);
+    all 2 x 2 algebra runs on Python floats. Stops when the block residual
+    ``|W Q - Q H|_F`` is at most ``tol`` times the eigen-gap ``mu_1 - mu_2``, which
+    bounds the tangent's angle to the exact eigenvector by about ``tol`` radians
+    and the gap's relative error by about ``tol**2``. Returns ``mu`` (2,) descending
+    and the leading Ritz vector (D, 1), or None when not converged.
+    """
+    n_dim = F.shape[1]
+    buf = np.empty((4, n_dim))  # rows [Q; P], P = W Q
+    Q = buf[:2]
+    P = buf[2:]
+    Q[0] = first
+    Q[1] = second
+    np.matmul((F @ Q.T).T, F, out=P)
+    g00, g01, _, g11 = (P @ P.T).ravel().tolist()
+    for _ in range(max_iter):
+        # Q = Cholesky-QR orthonormalisation of P's rows (the next subspace).
+        if not g00 > 0.0:
+            return None
+        r00 = math.sqrt(g00)
+        r01 = g01 / r00
+        r11sq = g11 - r01 * r01
+        if not r11sq > 1e-24 * g11:
+            return None
+        r11 = math.sqrt(r11sq)
+        np.matmul(np.array([[1.0 / r00, 0.0], [-r01 / (r00 * r11), 1.0 / r11]]), P, out=Q)
+        np.matmul((F @ Q.T).T, F, out=P)
+        h00, h01, h10, h11, g00, g01, _, g11 = (buf @ P.T).ravel().tolist()
+        h01 = 0.5 * (h01 + h10)
+        # |W Q - Q H|_F^2 = |P|_F^2 - |H|_F^2 for orthonormal rows Q.
+        res2 = g00 + g11 - (h00 * h00 + h11 * h11 + 2.0 * h01 * h01)
+        half = 0.5 * (h00 - h11)
+        rad = math.hypot(half, h01)
+        if res2 <= (tol * 2.0 * rad) ** 2:
+            mid = 0.5 * (h00 + h11)
+            c0, c1 = (half + rad, h01) if half >= 0 else (h01, rad - half)
+            norm = math.hypot(c0, c1)
+            vec = np.array([[c0 / norm, c1 / norm]]) @ Q
+            return np.array([mid + rad, max(mid - rad, 0.0)]), vec.T
+    return None
+
+
+def _top_subspace(F, Q, n_vec, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
+    """Largest ``b`` eigenpairs of ``W = F^T F`` by subspace iteration from rows ``Q`` (b, D).
+
+    General block size (``dim >= 2``); convergence test as in `_top_two` with the
+    gap ``mu_{n_vec} - mu_{n_vec + 1}``. Returns ``mu`` (b,) descending and the
+    ``n_vec`` leading Ritz vectors (D, n_vec), or None.
+    """
+    for _ in range(max_iter):
+        P = (F @ Q.T).T @ F  # rows: W q_i
+        H = Q @ P.T
+        R = P - H @ Q
+        res = math.sqrt(float(np.vdot(R, R)))
+        mu, Y = np.linalg.eigh(0.5 * (H + H.T))
+        mu = mu[::-1]
+        Y = Y[:, ::-1]
+        if res <= tol * (mu[n_vec - 1] - mu[n_vec]):
+            return np.maximum(mu, 0.0), (Y[:, :n_vec].T @ Q).T
+        Q = np.linalg.qr(P.T)[0].T
+    return None
 
 
 def _dense_eigen(U, blocks, a, q, n_vec):
@@ -617,6 +868,12 @@ class _DiagIndex(dict):
 
 
 _DIAG = _DiagIndex()
+
+
+def _check_solver(solver) -> str:
+    if solver not in _SOLVERS:
+        raise InputError(f"solver must be one of {_SOLVERS}, got {solver!r}")
+    return solver
 
 
 def _dimension_from_eigenvalues(eigenvalues: np.ndarray) -> np.ndarray:

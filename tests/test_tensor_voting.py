@@ -7,7 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from facemanifold import InputError, NotFittedError, TensorVoting, TensorVotingQuery, tensor_voting
+from facemanifold import InputError, NotFittedError, TensorVoting, TensorVotingQuery
+from facemanifold.tensor_voting import tensor_voting
 
 
 # ----------------------------------------------------------------- helpers
@@ -231,6 +232,141 @@ def test_dimension_of_planted_manifolds(make, n, ambient, dim):
     assert share >= 0.9, (share, np.bincount(tv.dimensions_))
 
 
+# ------------------------------------------------------------ fast solver
+def assert_fast_matches_exact(tv, Y, dim=1, max_angle_deg=0.5, max_rel_saliency=0.01):
+    fast = tv.query(Y, dim=dim, solver="fast")
+    exact = tv.query(Y, dim=dim, solver="exact")
+    assert np.array_equal(fast.n_voters, exact.n_voters)
+    # The tangent is defined where the eigen-gap is (far points with voters of
+    # vanishing weight have T ~ 0 up to rounding: any direction is an answer).
+    # Saliency is in units of a typical voter's strength.
+    defined = exact.saliency > 1e-10
+    assert defined.mean() > 0.5
+    for i in np.flatnonzero(defined):  # principal angles between the tangent spaces
+        cosines = np.linalg.svd(fast.tangents[i].T @ exact.tangents[i], compute_uv=False)
+        angle = np.degrees(np.arccos(np.clip(cosines.min(), 0.0, 1.0)))
+        assert angle < max_angle_deg, (i, angle)
+    rel = np.abs(fast.saliency - exact.saliency)[defined] / exact.saliency[defined]
+    assert rel.max() < max_rel_saliency, rel.max()
+    np.testing.assert_allclose(fast.saliency[~defined], exact.saliency[~defined], atol=1e-10)
+    return fast, exact
+
+
+def count_fast_fallbacks(monkeypatch):
+    """Patch the fast solver to count queries it hands to the exact solver."""
+    module = sys.modules["facemanifold.tensor_voting"]
+    calls = {"fast": 0, "fallback": 0}
+    original = module.TensorVoting._receive_fast
+
+    def counted(self, *args):
+        result = original(self, *args)
+        calls["fast"] += 1
+        calls["fallback"] += result is None
+        return result
+
+    monkeypatch.setattr(module.TensorVoting, "_receive_fast", counted)
+    return calls
+
+
+def test_fast_solver_matches_exact_on_r126_curve(monkeypatch):
+    rng = np.random.default_rng(4)
+    X, true_tangent = curve_in_high_dim(rng, 400, 126, noise=0.002)
+    tv = TensorVoting().fit(X)
+    assert tv.solver == "fast"
+    normals = rng.normal(size=(100, 126))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    rows = rng.integers(0, len(X), 100)
+    Y = np.vstack(
+        [
+            X[:40],  # at samples (the warm start is the answer)
+            X[rows] + 0.2 * tv.sigma_ * normals,  # near the curve: traversal steps
+            X[rows[:30]] + tv.sigma_ * normals[:30],  # off the manifold
+            X[rows[:10]] + 2.5 * tv.sigma_ * normals[:10],  # few, far voters
+            X[:3] + 1e3,  # no voters
+        ]
+    )
+    calls = count_fast_fallbacks(monkeypatch)
+    fast, exact = assert_fast_matches_exact(tv, Y, max_angle_deg=0.05, max_rel_saliency=1e-5)
+    assert calls["fallback"] <= 0.02 * calls["fast"], calls
+    # single points (the traversal's call) take the same path
+    for y in Y[[0, 50, 150]]:
+        one = tv.query(y, dim=1)
+        assert one.tangents.shape == (1, 126, 1)
+        np.testing.assert_allclose(one.tangents[0].T @ one.tangents[0], [[1.0]], atol=1e-12)
+        np.testing.assert_allclose(
+            one.saliency, one.eigenvalues[:, 1] - one.eigenvalues[:, 0], rtol=0, atol=0
+        )
+    # dim > 1 (no eigen-gap on a curve) falls back to exact: same answers
+    assert_fast_matches_exact(tv, Y[40:60], dim=2)
+
+
+def test_fast_solver_matches_exact_on_figure4():
+    rng = np.random.default_rng(0)
+    X, _ = figure4_data(rng)
+    tv = TensorVoting().fit(X)
+    grid = np.stack(np.meshgrid(np.linspace(0, 1, 15), np.linspace(0, 1, 15)), -1).reshape(-1, 2)
+    # D = 2: the fast solver decomposes the 2 x 2 tensor; differences are rounding
+    # (the exact path's Gram jitter is ~1e-9 of the eigenvalues here).
+    fast, exact = assert_fast_matches_exact(
+        tv, np.vstack([X, grid]), max_angle_deg=1e-3, max_rel_saliency=1e-5
+    )
+    np.testing.assert_allclose(fast.eigenvalues, exact.eigenvalues, rtol=1e-6, atol=1e-8)
+
+
+def test_fast_solver_with_voters_of_several_dimensions():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(60, 40)) * np.r_[np.full(3, 3.0), np.full(37, 0.3)]
+    tv = TensorVoting(k=3, max_voters=20, radius=1e6, max_dim=5).fit(X)
+    assert len(set(tv._voter_dims.tolist())) > 1
+    Y = np.vstack([X[:10], X[:10] + 0.3 * rng.normal(size=(10, 40))])
+    for dim in (1, 2):
+        assert_fast_matches_exact(tv, Y, dim=dim)
+
+
+def test_fast_solver_at_samples_reproduces_oriented_pass():
+    rng = np.random.default_rng(3)
+    X, _ = curve_in_high_dim(rng, 80, 40, noise=0.01)
+    tv = TensorVoting().fit(X)
+    result = tv.query(X[:10], dim=1, solver="fast")
+    np.testing.assert_allclose(result.eigenvalues, tv.eigenvalues_[:10, :2], rtol=1e-6, atol=1e-12)
+    assert_same_subspace(result.tangents[3], tv.tangents_at_samples(1)[3], atol=1e-5)
+
+
+def test_query_without_scipy_lapack(monkeypatch):
+    rng = np.random.default_rng(3)
+    X, _ = curve_in_high_dim(rng, 80, 40, noise=0.01)
+    tv = TensorVoting().fit(X)
+    Y = X[:12] + 0.05 * rng.normal(size=(12, 40))
+    with_lapack = tv.query(Y, dim=2, solver="exact")
+    module = sys.modules["facemanifold.tensor_voting"]
+    monkeypatch.setattr(module, "_lapack", lambda: None)
+    numpy_only = tv.query(Y, dim=2, solver="exact")
+    np.testing.assert_allclose(
+        numpy_only.eigenvalues, with_lapack.eigenvalues, rtol=1e-9, atol=1e-12
+    )
+    for a, b in zip(numpy_only.tangents, with_lapack.tangents):
+        assert_same_subspace(a, b, atol=1e-8)
+
+
+def test_module_imports_without_scipy():
+    import subprocess
+
+    code = (
+        "import sys; sys.modules['scipy'] = None\n"
+        "import facemanifold.tensor_voting as tv\n"
+        "assert tv._lapack() is None\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_solver_argument_is_checked():
+    with pytest.raises(InputError, match="solver"):
+        TensorVoting(solver="lanczos").fit(np.random.default_rng(0).normal(size=(20, 4)))
+    tv = TensorVoting(max_dim=2, solver="exact").fit(np.random.default_rng(0).normal(size=(20, 4)))
+    with pytest.raises(InputError, match="solver"):
+        tv.query(np.zeros(4), dim=1, solver="fastest")
+
+
 # --------------------------------------------------------------- interface
 def test_query_shapes_and_dim_none():
     rng = np.random.default_rng(6)
@@ -279,6 +415,7 @@ def test_functional_twin_and_attributes():
         "radius": 3.0,
         "max_dim": None,
         "curvature_penalty": 1.0,
+        "solver": "fast",
     }
 
 
