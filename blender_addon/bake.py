@@ -160,7 +160,7 @@ def knots_of(obj, expression: str) -> np.ndarray | None:
     return None if v is None else np.asarray(list(v), dtype=float)
 
 
-def plan_bake(obj, src: model_io.ManifoldSource, *, max_knots: int = 40, tol_mm: float = 0.02) -> dict:
+def plan_bake(obj, src: model_io.ManifoldSource, *, max_knots: int = 48, tol_mm: float = 0.02) -> dict:
     """Everything the bake writes, computed without touching the scene (errors come first)."""
     t0 = time.perf_counter()
     idx = landmark_indices(obj)
@@ -178,10 +178,14 @@ def plan_bake(obj, src: model_io.ManifoldSource, *, max_knots: int = 40, tol_mm:
     if not exprs:
         raise FaceError("the model has none of the eight expressions")
     plan = {"rest": P_loc, "W": W, "knots": {}, "shapes": {}, "idx": idx}
+    chord = 0.0
     for e in exprs:
         s, D = model_io.bake_knots(src, e, max_knots=max_knots, tol_mm=tol_mm)
         plan["knots"][e] = s
+        chord = max(chord, max(model_io._chord_error(src, e, a, b, 0.5 * (a + b))
+                               for a, b in zip(s[:-1], s[1:])))
         plan["shapes"][e] = [P_loc + (W @ D[k]) @ Hinv.T for k in range(1, len(s))]  # mm -> local
+    plan["chord_error_mm"] = chord  # largest landmark error midway between knots
     plan["seconds_weights"] = t_w
     plan["seconds"] = time.perf_counter() - t0
     return plan

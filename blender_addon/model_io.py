@@ -251,7 +251,7 @@ def table_eval(L: np.ndarray, T: np.ndarray, H: np.ndarray | None, Lq: float) ->
 
 
 # --------------------------------------------------------------------------- knots
-def bake_knots(src: ManifoldSource, expression: str, *, n0: int = 17, max_knots: int = 40,
+def bake_knots(src: ManifoldSource, expression: str, *, n0: int = 17, max_knots: int = 48,
                tol_mm: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
     """Slider knots s (K,) in [0, 1] and landmark displacements D (K, 42, 3) mm to bake.
 

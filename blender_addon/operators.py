@@ -37,7 +37,8 @@ def bake_face(op, context, face, src) -> bool:
     t0 = time.perf_counter()
     n = bake.apply_bake(face, context.scene, plan, src.path)
     secs = plan["seconds"] + time.perf_counter() - t0
-    op.report({"INFO"}, f"{face.name}: baked {n} shape keys ({src.backend}) in {secs:.2f} s")
+    op.report({"INFO"}, f"{face.name}: baked {n} shape keys ({src.backend}) in {secs:.2f} s; "
+                        f"largest landmark error between knots {plan['chord_error_mm']:.3f} mm")
     return True
 
 
@@ -67,6 +68,7 @@ class FACEMANIFOLD_OT_add_face(bpy.types.Operator):
             return {"CANCELLED"}
         rig = builder.build_face()
         skin, root = rig.skin, rig.root
+        root.location = context.scene.cursor.location
         skin[bake.LM_PROP] = [int(i) for i in np.asarray(rig.landmark_vertex_indices).reshape(-1)]
         root[bake.ROOT_PROP] = True
         for o in context.selected_objects:
