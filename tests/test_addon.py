@@ -268,6 +268,28 @@ def test_keyframes_deform_under_frame_set_without_handlers(scene):
             getattr(bpy.app.handlers, h).extend(fs)
 
 
+def test_baked_face_survives_save_and_reload(scene, tmp_path):
+    """Shape keys, drivers and slider keyframes live in the .blend: a reopened file
+    plays back (frame_set) without re-baking."""
+    import bpy
+
+    sc, model = scene
+    ob, P, idx = loaded_face(model)
+    for f, v in ((1, 0.0), (11, 1.0)):
+        sc.facemanifold.disgust = v
+        sc.keyframe_insert(data_path="facemanifold.disgust", frame=f)
+    path, name = tmp_path / "face.blend", ob.name
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    sc, ob = bpy.context.scene, bpy.data.objects[name]
+    for f in (1, 4, 11):
+        sc.frame_set(f)
+        got = head_mm(ob)[idx] - P[idx]
+        assert np.linalg.norm(got - truth("disgust", sc.facemanifold.disgust), axis=1).max() <= TOL_MM
+    assert sc.facemanifold.disgust == pytest.approx(1.0)
+
+
 def test_synthesize_keys_neutral_apex_neutral(scene):
     sc, model = scene
     import bpy
@@ -708,6 +730,9 @@ ran["import_track"] = sorted(bpy.ops.facemanifold.import_track(filepath=os.envir
 out["ran"] = ran
 out["loaded"] = sorted(m for m in sys.modules if m.split(".")[0] in ("facemanifold", "scipy", "scenes"))
 bpy.ops.preferences.addon_disable(module=mod)
+bpy.ops.preferences.addon_enable(module=mod)  # a second cycle must work as the first
+out["reenabled"] = hasattr(bpy.types.Scene, "facemanifold") and hasattr(bpy.types, "VIEW3D_PT_facemanifold")
+bpy.ops.preferences.addon_disable(module=mod)
 out["after_disable"] = {
     "scene_prop": hasattr(bpy.types.Scene, "facemanifold"),
     "classes": [c for c in ("FACEMANIFOLD_PG_settings", "FACEMANIFOLD_OT_add_face", "FACEMANIFOLD_OT_load_model",
@@ -750,7 +775,7 @@ def test_built_zip_installs_enables_runs_and_unregisters_cleanly(blender_env, re
     assert proc.returncode == 0 and line, proc.stdout[-3000:] + proc.stderr[-3000:]
     out = json.loads(line[0][7:])
     assert out["install"] == ["FINISHED"] and out["enabled"] and out["scene_prop"] and out["vendored"]
-    assert out["panel"] == "Face Manifold"
+    assert out["panel"] == "Face Manifold" and out["reenabled"]
     assert out["backend"] == "table" and out["loaded"] == []  # numpy only
     assert out["err_mm"] <= TOL_MM, out["err_mm"]
     assert set(out["ran"]) == {"add_face", "load_model", "synthesize", "import_track"}
