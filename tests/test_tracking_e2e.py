@@ -174,3 +174,26 @@ def test_module_entry_point_help():
     r = subprocess.run([sys.executable, "-m", "facemanifold", "track", "--help"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "--detectors" in r.stdout
+
+
+@pytest.mark.blender
+def test_tracks_blender_quick_render(tmp_path, blender_env):
+    """The renderer's quick scene: train detectors on it, track it from pixels (a smoke test
+    of the real data path: face.ply landmark vertices, camera.json, mp4 decoding)."""
+    from facemanifold.io.groundtruth import load_groundtruth
+    from facemanifold.tracking.run import write_camera
+
+    rdir = tmp_path / "quick"
+    assert main(["render", "scenes/quick.toml", "--out", str(rdir), "--no-progress"]) == 0
+    gt = load_groundtruth(rdir)
+    write_camera(rdir / "camera.json", gt.camera.K, gt.image_size)  # the user's calibration
+    det = tmp_path / "det.npz"
+    assert main(["train-detectors", str(rdir), "--out", str(det)]) == 0
+    out = tmp_path / "trk"
+    assert main(["track", str(rdir / "video.mp4"), "--model", "none", "--detectors", str(det),
+                 "--out", str(out)]) == 0
+    ev = tmp_path / "ev"
+    assert main(["evaluate", "tracking", str(out), str(rdir), "--out", str(ev), "--no-plots"]) == 0
+    m = json.loads((ev / "metrics.json").read_text())
+    assert m["success_rate"] >= 0.7
+    assert m["landmarks_2d_px"]["median"] < 2.0

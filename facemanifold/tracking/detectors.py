@@ -110,6 +110,9 @@ class LandmarkDetectors:
     view_yaw : float
     weak_count : int
         Boosting rounds (boost).
+    blur : float
+        Gaussian sigma (canonical px) applied to the canonical image before patches are
+        taken (suppresses render noise; 0 = off).
     ref_rms : float or None
         Size of the canonical frame: RMS distance (px) of the reference landmarks from their
         centroid. Larger faces are warped down to it (an 11-px patch then covers the same
@@ -119,8 +122,9 @@ class LandmarkDetectors:
     def __init__(self, *, method: str = "linear", patch_size: int = 11, train_radius: int = 6,
                  sigma: float = 1.0, ridge: float = 0.05, n_views: int = 3,
                  view_yaw: float = 15.0, weak_count: int = 40, ref_rms: float | None = 40.0,
-                 seed: int = 0):
+                 blur: float = 0.0, seed: int = 0):
         self.method = method
+        self.blur = blur
         self.ref_rms = ref_rms
         self.patch_size = patch_size
         self.train_radius = train_radius
@@ -168,7 +172,11 @@ class LandmarkDetectors:
             raise InputError(f"landmarks_2d must be (F, n, 2) with F = {len(images)} frames")
         F, n, _ = L.shape
         yaw = np.zeros(F) if yaw_deg is None else np.asarray(yaw_deg, float)
-        vis = np.ones((F, n), bool) if visible is None else np.asarray(visible, bool)
+        vis = np.ones((F, n), bool) if visible is None else np.asarray(visible, bool).copy()
+        # a landmark never flagged visible (a ground-truth visibility quirk) trains on all frames
+        never = ~vis.any(axis=0)
+        vis[:, never] = True
+        self.never_visible_ = np.nonzero(never)[0]
         rng = np.random.default_rng(self.seed)
         # reference shape: generalised Procrustes mean at the median training scale
         ref = L[0] - L[0].mean(0)
@@ -205,8 +213,8 @@ class LandmarkDetectors:
             c = ref.mean(0)
             J = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]]) * sc
             Mj = np.column_stack([J @ M[:, :2], J @ (M[:, 2] - c) + c])
-            canon = cv2.warpAffine(gray, Mj, self.canvas_size_, flags=cv2.INTER_LINEAR,
-                                   borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+            canon = self._smooth(cv2.warpAffine(gray, Mj, self.canvas_size_, flags=cv2.INTER_LINEAR,
+                                                borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
             cpos = apply_affine(Mj, L[f])
             v = self.view_of(yaw[f])
             for i in range(n):
@@ -260,11 +268,13 @@ class LandmarkDetectors:
         """Loss-of-track threshold on the median peak-to-sidelobe ratio: halfway between
         frames searched at the right place (10th percentile) and at a misplaced face
         (90th percentile), measured on training frames."""
-        pos, neg = [], []
+        pos, neg, err = [], [], []
         for f in rng.choice(len(L), size=min(n_frames, len(L)), replace=False):
             v = vis[f] if vis[f].any() else np.ones(len(vis[f]), bool)
-            good = self.detect(images[f], L[f] + rng.normal(0, 1.0, L[f].shape), yaw_deg=yaw[f])
+            good = self.detect(images[f], L[f] + rng.normal(0, 2.0, L[f].shape), yaw_deg=yaw[f])
             pos.append(np.median(good.psr[v]))
+            e = np.linalg.norm(good.points - L[f], axis=1) * good.canonical_scale
+            err.append(np.where(v, e, np.nan))
             ang = rng.uniform(0, 2 * np.pi)
             shift = rng.uniform(3, 5) * self.train_radius / max(good.canonical_scale, 1e-6)
             bad = self.detect(images[f], L[f] + shift * np.array([np.cos(ang), np.sin(ang)]),
@@ -273,6 +283,16 @@ class LandmarkDetectors:
         self.psr_positive_ = np.array(pos)
         self.psr_negative_ = np.array(neg)
         self.psr_threshold_ = float(0.5 * (np.percentile(pos, 10) + np.percentile(neg, 90)))
+        # per-landmark reliability in [0, 1] from the detection error (canonical px) at a
+        # 2-px start: 1 / (1 + (median error / 1 px)^2)
+        with np.errstate(all="ignore"):
+            med = np.nanmedian(np.array(err), axis=0)
+        med = np.where(np.isfinite(med), med, np.nanmax(med) if np.isfinite(med).any() else 1.0)
+        self.calib_error_ = med
+        self.reliability_ = 1.0 / (1.0 + med**2)
+
+    def _smooth(self, img: np.ndarray) -> np.ndarray:
+        return cv2.GaussianBlur(img, (0, 0), self.blur) if self.blur > 0 else img
 
     def _fit_linear(self, v, i, X, y):
         p = self.patch_size
@@ -344,8 +364,8 @@ class LandmarkDetectors:
         M = self.canonical_warp(pred, weights)
         Minv = invert_affine(M)
         scale = float(np.sqrt(abs(np.linalg.det(M[:, :2]))))
-        canon = cv2.warpAffine(gray, M, self.canvas_size_, flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+        canon = self._smooth(cv2.warpAffine(gray, M, self.canvas_size_, flags=cv2.INTER_LINEAR,
+                                            borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
         cpred = apply_affine(M, pred)
         v = self.view_of(yaw_deg)
         side = p + 2 * rad
@@ -391,10 +411,11 @@ class LandmarkDetectors:
             params=np.array([self.patch_size, self.train_radius, self.n_views, self.weak_count,
                              self.seed]),
             fparams=np.array([self.sigma, self.ridge, self.view_yaw,
-                              np.nan if self.ref_rms is None else self.ref_rms]),
+                              np.nan if self.ref_rms is None else self.ref_rms, self.blur]),
             ref_shape=self.ref_shape_, canvas_size=np.array(self.canvas_size_),
             weights=self.weights_, bias=self.bias_, gain=self.gain_, trained=self.trained_,
             psr_threshold=np.array(getattr(self, "psr_threshold_", np.nan)),
+            reliability=np.asarray(getattr(self, "reliability_", np.ones(len(self.ref_shape_)))),
         )
         if getattr(self, "neutral_shape_", None) is not None:
             arrays["neutral_shape"] = self.neutral_shape_
@@ -425,10 +446,10 @@ class LandmarkDetectors:
             raise FileFormatError(f"{path}: not a facemanifold detectors file (version {VERSION})")
         try:
             ps, tr, nv, wc, seed = (int(x) for x in d["params"])
-            sigma, ridge, vy, rr = (float(x) for x in d["fparams"])
+            sigma, ridge, vy, rr, blur = (float(x) for x in d["fparams"])
             det = cls(method=str(d["method"]), patch_size=ps, train_radius=tr, sigma=sigma,
                       ridge=ridge, n_views=nv, view_yaw=vy, weak_count=wc, seed=seed,
-                      ref_rms=None if np.isnan(rr) else rr)
+                      ref_rms=None if np.isnan(rr) else rr, blur=blur)
             det._check_params()
             det.ref_shape_ = np.asarray(d["ref_shape"], float)
             det.canvas_size_ = tuple(int(x) for x in d["canvas_size"])
@@ -439,6 +460,8 @@ class LandmarkDetectors:
             thr = float(d["psr_threshold"]) if "psr_threshold" in d else float("nan")
             if np.isfinite(thr):
                 det.psr_threshold_ = thr
+            det.reliability_ = (np.asarray(d["reliability"], float) if "reliability" in d
+                                else np.ones(len(det.ref_shape_)))
             n = len(det.ref_shape_)
             if det.weights_.shape != (nv, n, ps, ps):
                 raise FileFormatError(f"{path}: detector weights have shape {det.weights_.shape}")

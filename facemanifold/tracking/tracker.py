@@ -82,11 +82,14 @@ class TrackerConfig:
     #: median peak-to-sidelobe ratio of the detectors below which the frame is lost
     #: (None: the detectors' own calibrated ``psr_threshold_``, else 3.5)
     min_psr: float | None = None
-    agreement_px: float = 3.0
+    agreement_px: float = 3.0  # canonical (detector-frame) pixels
     min_visible: int = 10
     loss: str = "tukey"
     min_scale_px: float = 0.7
     pose_iter: int = 10
+    #: move each landmark only by ``reliability_i`` of its detector's step (the detectors'
+    #: calibrated per-landmark reliability; a Kalman-like gain), and weight eq. 10 by it
+    use_reliability: bool = True
     #: 3-D points of eq. 10: 'model' (P_i = S0 + X^_i, the paper), 'neutral' (the rigid
     #: neutral shape S0, robustly: deformed landmarks become outliers) or 'auto' ('neutral'
     #: for NoPrior, whose X^ = X~ carries no information about the pose, else 'model')
@@ -223,6 +226,8 @@ class Tracker:
         inf = None
         det = None
         vis = np.ones(n)
+        rel = (np.asarray(getattr(self.detectors, "reliability_", np.ones(n)), float)
+               if cfg.use_reliability else np.ones(n))
         n_iter = 0
         yaw = rotation_to_euler(R)[0]
         for it in range(1, cfg.max_iter + 1):
@@ -230,7 +235,9 @@ class Tracker:
             tic = time.perf_counter()
             vis = visibility_weights(self.surface.normals, S, R, t)
             det = self.detectors.detect(gray, u, search_radius=cfg.search_radius, yaw_deg=yaw,
-                                        prior_sigma=cfg.prior_sigma, weights=vis + 1e-3)
+                                        prior_sigma=cfg.prior_sigma, weights=vis * rel + 1e-3)
+            if cfg.use_reliability:
+                det.points = u + rel[:, None] * (det.points - u)
             self._add_time("detect", time.perf_counter() - tic)
             tic = time.perf_counter()
             bp = self.surface.backproject(det.points, R, t, self.K, reference=S)
@@ -244,7 +251,7 @@ class Tracker:
             S = S0 + X_hat
             self._add_time("prior", time.perf_counter() - tic)
             tic = time.perf_counter()
-            w = vis * np.maximum(det.confidence, 0.05)
+            w = vis * rel * np.maximum(det.confidence, 0.05)
             # Eq. 10 with P_i = S0 + X^_i. Because X~ is the back-projection under the current
             # theta, P_i reproduces u^ exactly wherever the prior leaves X~ unchanged, so with
             # a weak (or no) prior the pose would only random-walk. A down-weighted copy of
@@ -274,7 +281,8 @@ class Tracker:
             if moved < cfg.converge_px:
                 break
         vis = visibility_weights(self.surface.normals, S, R, t)
-        score = agreement(det.points, u, vis, cfg.agreement_px) if det is not None else 0.0
+        score = (agreement(det.points, u, vis, cfg.agreement_px / max(det.canonical_scale, 1e-6))
+                 if det is not None else 0.0)
         inside = (u[:, 0] >= 0) & (u[:, 0] <= W - 1) & (u[:, 1] >= 0) & (u[:, 1] <= H - 1)
         psr = float(np.median(det.psr[vis > 0])) if det is not None and vis.any() else 0.0
         self.last_psr = psr
