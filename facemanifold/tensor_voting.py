@@ -268,10 +268,13 @@ class TensorVoting:
         eigenvalues = np.empty((n, q))
         tangents = np.empty((n, n_dim, max_dim))
         n_voters = np.empty(n, dtype=int)
+        self._xe = np.stack([X, self._tan1], axis=1)  # fast solver: [x_j, e_j] rows
+        dim1 = self._voter_dims == 1
         for i in range(n):
             in_range = np.isfinite(dist[i, :max_voters])
             vid = idx[i, :max_voters][in_range]
-            values, vectors = self._receive(X[i], vid, q, max_dim)
+            result = self._receive_factored(X[i], vid, q, max_dim) if dim1[vid].all() else None
+            values, vectors = self._receive(X[i], vid, q, max_dim) if result is None else result
             eigenvalues[i] = values
             tangents[i] = vectors
             n_voters[i] = vid.size
@@ -281,7 +284,6 @@ class TensorVoting:
         self.dimensions_ = dims
         self.saliency_ = _gap(eigenvalues, dims)
         self._sample_tangents = tangents
-        self._xe = np.stack([X, self._tan1], axis=1)  # fast solver: [x_j, e_j] rows
         return self
 
     def tangents_at_samples(self, dim: int | None = None) -> np.ndarray:
@@ -626,8 +628,7 @@ class TensorVoting:
         # receiver is within rounding of the voter's tangent line, s ~ _TANGENT_TOL).
         l2 = np.einsum("md,md->m", V, V)
         p = np.matmul(E[:, None, :], V[:, :, None]).ravel()
-        length = np.sqrt(l2)
-        length[l2 == 0] = 1.0  # l = 0: p = cp = s = 0 and v = 0 rows
+        length = np.maximum(np.sqrt(l2), 1e-150)  # l = 0: p = cp = s = 0, v = 0 rows
         inv_l = 1.0 / length
         s = l2 - p * p
         np.maximum(s, 0.0, out=s)
@@ -676,6 +677,36 @@ class TensorVoting:
         mix = np.stack((alpha, l10 - alpha * p, np.zeros(m), l11), axis=1)
         F = np.matmul(mix.reshape(m, 2, 2), buf)
         return F.reshape(2 * m, y.size), a, start
+
+    def _receive_factored(self, y, vid, q, n_vec):
+        """Exact ``_receive`` for 1-D voters from ``T = a I - F^T F`` (`_votes_dim1`).
+
+        The nonzero eigenvalues of ``F^T F`` are those of the ``r x r`` Gram matrix
+        ``F F^T``, eigenvectors ``F^T z / sqrt(mu)``; the other ``D - r`` eigenvalues
+        of ``T`` are ``a``. None when ``r >= D`` or a wanted eigenvalue is ~0.
+        """
+        F, a, _ = self._votes_dim1(y, vid)
+        r, n_dim = F.shape
+        if r >= n_dim or q > r:
+            return None
+        gram = F @ F.T
+        lapack = _lapack()
+        if lapack is None:
+            mu, z = np.linalg.eigh(gram)
+            mu, z = mu[r - q :], z[:, r - q :]
+        else:
+            mu, z, _, _, info = lapack.dsyevr(
+                gram, compute_v=1, range="I", il=r - q + 1, iu=r, overwrite_a=1
+            )
+            if info != 0:
+                return None
+            mu, z = mu[:q], z[:, :q]
+        mu = mu[::-1]  # descending: T's eigenvalues a - mu ascending
+        if not mu[n_vec - 1] > 1e-9 * max(a, 1e-300):
+            return None
+        vectors = F.T @ z[:, ::-1][:, :n_vec]
+        vectors /= np.sqrt(np.einsum("dk,dk->k", vectors, vectors))
+        return a - np.maximum(mu, 0.0), vectors
 
     def _receive_fast(self, y, vid, nearest, q, n_vec):
         """``_receive`` by subspace iteration warm-started at sample ``nearest``.
