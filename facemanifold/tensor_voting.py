@@ -73,6 +73,27 @@ find their voters by brute force (one matrix-vector product) up to a few thousan
 samples and with a KD-tree beyond. The matrices are small: pin BLAS to one thread
 (``OPENBLAS_NUM_THREADS=1``) for the lowest latency on shared CPUs.
 
+Fast single-point solver
+------------------------
+The traversal (Algorithms 1 and 2) asks for ``dim = 1`` at one point at a time:
+only the two smallest eigenpairs of ``T`` matter (tangent and saliency). With
+1-D voters the vote of voter ``j`` is ``(w0 + w1) I - W_j``, ``W_j`` positive
+semi-definite of rank 2 in ``span(v_j, e_j)``, so ``T = a I - F^T F`` with ``F``
+(2m x D) built from the gathered ``[v_j, e_j]`` by one batched 2 x 2 mixing
+(per-voter Cholesky factors). ``solver="fast"`` (the default) finds the two
+largest eigenpairs of ``F^T F`` by subspace iteration applied through ``F``
+(never forming a Gram or ``D x D`` matrix), started from the nearest sample's
+oriented-pass tangent and the weighted sum of the voters' unit normals. On a
+sampled manifold the spectrum of ``F^T F`` is ``mu_1 ~ a``, ``mu_2 ~ a/2``, then a
+noise cluster ``~ a/40``, so each iteration divides the error by ~20 and two or
+three suffice. It stops when the block residual is below ``1e-4`` times the
+eigen-gap ``mu_1 - mu_2`` (the saliency): the tangent is then within ~1e-4 rad
+of the exact eigenvector and the saliency within ~1e-8 (relative), and falls
+back to the exact solve if not converged after ``_FAST_MAX_ITER`` steps.
+``solver="exact"`` keeps the LAPACK path. The query path is numpy-only with the
+fast solver and brute-force search (scipy is imported lazily for ``fit``, the
+KD-tree and the exact solver's LAPACK calls, with numpy fallbacks for the latter).
+
 References
 ----------
 Liao, W.-K. and Medioni, G., "3D Face Tracking and Expression Inference from a 2D
@@ -318,12 +339,13 @@ class TensorVoting:
             point and return ``max(dimensions)`` tangent columns.
         solver : {"fast", "exact"} or None
             Eigen-solver; None: the ``solver`` given at construction. "exact"
-            decomposes the ``r x r`` projected tensor (LAPACK). "fast" (used only
-            with ``dim`` given) runs a block subspace iteration on the ``dim + 1``
-            smallest eigenpairs, applied through the vote factors and
-            warm-started from the nearest sample's tangents, falling back to
-            "exact" if it has not converged in a few steps; it agrees with "exact"
-            to about 1e-6 (tangent angle in radians, relative saliency).
+            decomposes the ``r x r`` projected tensor (LAPACK). "fast" (used for
+            ``dim=1``, the manifold traversal's call; other ``dim`` solve exactly)
+            runs a two-vector subspace iteration on the two smallest eigenpairs,
+            applied through the vote factors and warm-started from the nearest
+            sample's tangent, and falls back to "exact" if it has not converged in
+            a few steps. It agrees with "exact" to about 1e-4 rad in the tangent
+            and 1e-8 in relative saliency (module docstring).
 
         Returns
         -------
@@ -355,7 +377,7 @@ class TensorVoting:
         solver = _check_solver(self.solver if solver is None else solver)
         n_vec = self.max_dim_ if dim is None else self._check_dim(dim)
         q = self.max_dim_ + 1 if dim is None else n_vec + 1
-        fast = solver == "fast" and dim is not None
+        fast = solver == "fast" and n_vec == 1 and dim is not None
         m = Y.shape[0]
         eigenvalues = np.empty((m, q))
         vectors = np.empty((m, self.X_.shape[1], n_vec))
@@ -709,9 +731,12 @@ class TensorVoting:
         return a - np.maximum(mu, 0.0), vectors
 
     def _receive_fast(self, y, vid, nearest, q, n_vec):
-        """``_receive`` by subspace iteration warm-started at sample ``nearest``.
+        """``_receive`` for ``dim = 1`` (``q = 2``) by the fast solver.
 
-        None when the iteration does not converge (the caller then solves exactly).
+        Subspace iteration on the two largest eigenpairs of ``W = F^T F`` started
+        from the nearest sample's tangent and the votes' shared normal; for
+        ``D <= _DENSE_MAX_DIM`` the ``D x D`` tensor is decomposed instead. None
+        when the iteration does not converge (the caller then solves exactly).
         """
         if self._all_dim1 or (self._voter_dims[vid] == 1).all():
             F, a, second = self._votes_dim1(y, vid)
@@ -730,14 +755,7 @@ class TensorVoting:
             if q > n_dim:
                 values = np.concatenate([values, np.full(q - n_dim, values[-1])])
             return values, vecs[:, ::-1][:, :n_vec]
-        if q == 2:
-            result = _top_two(F, self._sample_tangents[nearest, :, 0], second)
-        else:
-            cols = min(q, self.max_dim_)
-            start = self._sample_tangents[nearest, :, :cols]
-            if cols < q:  # dim == max_dim: complete the block
-                start = np.column_stack([start, second])
-            result = _top_subspace(F, np.linalg.qr(start)[0].T, n_vec)
+        result = _top_two(F, self._sample_tangents[nearest, :, 0], second)
         if result is None:
             return None
         mu, vectors = result
@@ -846,27 +864,6 @@ def _top_two(F, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
             norm = math.hypot(c0, c1)
             vec = np.array([[c0 / norm, c1 / norm]]) @ Q
             return np.array([mid + rad, max(mid - rad, 0.0)]), vec.T
-    return None
-
-
-def _top_subspace(F, Q, n_vec, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
-    """Largest ``b`` eigenpairs of ``W = F^T F`` by subspace iteration from rows ``Q`` (b, D).
-
-    General block size (``dim >= 2``); convergence test as in `_top_two` with the
-    gap ``mu_{n_vec} - mu_{n_vec + 1}``. Returns ``mu`` (b,) descending and the
-    ``n_vec`` leading Ritz vectors (D, n_vec), or None.
-    """
-    for _ in range(max_iter):
-        P = (F @ Q.T).T @ F  # rows: W q_i
-        H = Q @ P.T
-        R = P - H @ Q
-        res = math.sqrt(float(np.vdot(R, R)))
-        mu, Y = np.linalg.eigh(0.5 * (H + H.T))
-        mu = mu[::-1]
-        Y = Y[:, ::-1]
-        if res <= tol * (mu[n_vec - 1] - mu[n_vec]):
-            return np.maximum(mu, 0.0), (Y[:, :n_vec].T @ Q).T
-        Q = np.linalg.qr(P.T)[0].T
     return None
 
 
