@@ -92,3 +92,17 @@ def test_groundtruth_loader_rejects_foreign_and_truncated(tmp_path):
     bad.write_text(json.dumps({"format": "facemanifold.groundtruth", "version": 1}))
     with pytest.raises(FileFormatError, match="missing or malformed"):
         load_groundtruth(bad)
+
+
+def test_atomic_outputs_get_normal_permissions(tmp_path):
+    import os
+
+    from facemanifold.io.atomic import atomic_temp_path
+
+    write_json(tmp_path / "a.json", {})
+    with atomic_temp_path(tmp_path / "b.bin") as tmp:
+        tmp.write_bytes(b"x")
+    umask = os.umask(0)
+    os.umask(umask)
+    for name in ("a.json", "b.bin"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o666 & ~umask

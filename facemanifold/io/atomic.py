@@ -15,6 +15,13 @@ from pathlib import Path
 from typing import IO, Any
 
 
+def _default_mode() -> int:
+    """0o666 minus the process umask: the permissions ``open()`` would have given."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[IO]:
     """Open a temporary sibling of ``path``; on success it replaces ``path``.
@@ -31,6 +38,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iter
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, _default_mode())  # mkstemp creates 0600 files
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -53,6 +61,7 @@ def atomic_temp_path(path: str | os.PathLike) -> contextlib.AbstractContextManag
         tmp_path = Path(tmp)
         try:
             yield tmp_path
+            os.chmod(tmp_path, _default_mode())  # mkstemp creates 0600 files
             os.replace(tmp_path, target)
         except BaseException:
             with contextlib.suppress(FileNotFoundError):
