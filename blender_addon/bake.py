@@ -204,14 +204,9 @@ def clear_bake(obj) -> int:
     for k in list(obj.data.keys()):
         if k.startswith("facemanifold_knots_"):
             del obj.data[k]
-    if len(key.key_blocks) == 1 and key.key_blocks[0].name == "Basis" and not names_other(obj):
+    if names and len(key.key_blocks) == 1:  # a lone basis key does nothing: drop it
         obj.shape_key_clear()
     return len(names)
-
-
-def names_other(obj) -> list[str]:
-    key = obj.data.shape_keys
-    return [] if key is None else [kb.name for kb in key.key_blocks[1:] if not kb.name.startswith(KEY_PREFIX)]
 
 
 def apply_bake(obj, scene, plan: dict, model_path: str) -> int:

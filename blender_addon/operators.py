@@ -28,11 +28,11 @@ def get_model(path: str) -> model_io.ManifoldSource:
     return MODELS[path]
 
 
-def bake_face(op, context, face, src) -> bool:
+def bake_face(op, context, face, src, *, level: str = "ERROR") -> bool:
     try:
         plan = bake.plan_bake(face, src)
     except (bake.FaceError, model_io.ModelFileError) as exc:
-        op.report({"ERROR"}, str(exc))
+        op.report({level}, str(exc))
         return False
     t0 = time.perf_counter()
     n = bake.apply_bake(face, context.scene, plan, src.path)
@@ -75,8 +75,8 @@ class FACEMANIFOLD_OT_add_face(bpy.types.Operator):
             o.select_set(False)
         skin.select_set(True)
         context.view_layer.objects.active = skin
-        if src is not None:
-            bake_face(self, context, skin, src)
+        if src is not None:  # the face stays even if the bake fails: a warning, not an error
+            bake_face(self, context, skin, src, level="WARNING")
         return {"FINISHED"}
 
 
