@@ -16,11 +16,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-VIEWS = {  # yaw (deg, + turns the face to the subject's left), pitch (deg, + looks down)
-    "front": (0.0, 0.0),
-    "three_quarter": (35.0, -5.0),
-    "profile": (80.0, 0.0),
-    "closeup_eyes": (0.0, 0.0),
+VIEWS = {  # yaw (deg, + turns the face to the subject's left), pitch (deg, + looks down),
+    # camera distance (m), look-at target (root-local metres: X left, Y back, Z up)
+    "front": (0.0, 0.0, 0.62, (0.0, 0.0, -0.035)),
+    "three_quarter": (35.0, -5.0, 0.62, (0.0, 0.0, -0.035)),
+    "profile": (80.0, 0.0, 0.62, (0.0, 0.0, -0.035)),
+    "closeup_eyes": (0.0, 0.0, 0.30, (0.0, 0.0, -0.005)),
+    "closeup_eye_left": (10.0, 0.0, 0.12, (0.032, 0.0, 0.0)),
+    "closeup_mouth": (15.0, 5.0, 0.16, (0.0, 0.0, -0.065)),
 }
 
 
@@ -36,7 +39,7 @@ def main(argv=None) -> int:
 
     import bpy
     import numpy as np
-    from mathutils import Euler, Matrix
+    from mathutils import Matrix
 
     from facemanifold.landmarks import EXPRESSIONS
     from scenes.blender.face_builder import build_face
@@ -50,6 +53,7 @@ def main(argv=None) -> int:
     scene.render.resolution_x, scene.render.resolution_y = args.size
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
+    scene.view_settings.view_transform = "Standard"  # AgX (the default) washes out skin and lips
     world = bpy.data.worlds.new("w")
     world.use_nodes = True
     world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.25, 0.27, 0.3, 1)
@@ -81,9 +85,8 @@ def main(argv=None) -> int:
         exprs = [e for e in exprs if e in args.only.split(",")]
     written = []
     for view in args.views.split(","):
-        yaw, pitch = VIEWS[view]
-        dist = 0.30 if view == "closeup_eyes" else 0.62
-        target = np.array([0.0, 0.0, -0.005 if view == "closeup_eyes" else -0.035])
+        yaw, pitch, dist, target = VIEWS[view]
+        target = np.asarray(target, dtype=float)
         # camera orbits the head (head frame = world here: X left, -Y front, Z up)
         a, p = math.radians(yaw), math.radians(pitch)
         pos = target + dist * np.array([math.sin(a) * math.cos(p), -math.cos(a) * math.cos(p), -math.sin(p)])
@@ -97,7 +100,6 @@ def main(argv=None) -> int:
             bpy.ops.render.render(write_still=True)
             written.append(scene.render.filepath)
         _sheet(out, view, exprs)
-    del Euler
     print("\n".join(written))
     return 0
 

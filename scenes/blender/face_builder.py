@@ -44,8 +44,8 @@ C = np.array([0.0, -10.0, -78.0])  # star centre of the head surface
 # eye opening, in (dx, dy) about the eye centre, dx positive = lateral (towards the ear)
 EYE_INNER = (-9.8, -0.6)
 EYE_OUTER = (11.6, 1.2)
-EYE_UPPER = 5.0  # upper lid arc height above the corner line
-EYE_LOWER = 3.7
+EYE_UPPER = 4.5  # upper lid arc height above the corner line
+EYE_LOWER = 3.4
 EYE_SEG = 18  # segments per lid arc (landmarks at 1/3 and 2/3)
 MOUTH_Y = -63.0
 MOUTH_HALF = 24.0  # corners at x = +-24
@@ -109,8 +109,8 @@ def landmark_targets() -> dict:
     # jaw line 0..16: face outline from the right ear-level to the left
     for k in range(17):
         a = np.pi * k / 16.0
-        T[k] = np.array([-68.0 * np.cos(a) * (0.72 + 0.28 * np.sin(a) ** 0.3) ** -0 * (1 - 0.28 * np.sin(a) ** 4),
-                         -12.0 - (CHIN_Y + 12.0) * -np.sin(a) ** 1.0,
+        T[k] = np.array([-68.0 * np.cos(a) * (1 - 0.28 * np.sin(a) ** 4),
+                         -12.0 + (CHIN_Y + 12.0) * np.sin(a),
                          -40.0 + 52.0 * np.sin(a) ** 2])
     # brows 17..26 (right outer -> right inner, left inner -> left outer)
     bx = np.array([48.0, 40.0, 30.5, 21.0, 12.5])
@@ -253,12 +253,9 @@ def _eye_distance(P: np.ndarray, contours: dict) -> tuple[np.ndarray, np.ndarray
     for side, (up, lo) in contours.items():
         ring = np.vstack([up, lo[1:-1]])
         dd = np.linalg.norm(P[:, None, :2] - ring[None, :, :2], axis=2).min(axis=1)
-        # inside the opening (between the arcs) counts as distance 0
-        dx = P[:, 0] - up[0, 0]
         sel = dd < best
         best = np.where(sel, dd, best)
         side_of = np.where(sel, side, side_of)
-        del dx
     return best, side_of
 
 
@@ -286,7 +283,6 @@ def surface_points(q: np.ndarray, contours: dict) -> np.ndarray:
 
 def _offset_loop(qloop: np.ndarray, dist_q: float) -> np.ndarray:
     """Offset a closed CCW-or-CW loop outward (away from its centroid) by dist_q."""
-    n = len(qloop)
     prev, nxt = np.roll(qloop, 1, axis=0), np.roll(qloop, -1, axis=0)
     t = nxt - prev
     t /= np.linalg.norm(t, axis=1, keepdims=True) + 1e-12
@@ -294,7 +290,6 @@ def _offset_loop(qloop: np.ndarray, dist_q: float) -> np.ndarray:
     cen = qloop.mean(axis=0)
     flip = ((qloop - cen) * nrm).sum(axis=1) < 0
     nrm[flip] *= -1
-    del n
     return qloop + dist_q * nrm
 
 
@@ -319,8 +314,6 @@ def build_neutral_mesh() -> dict:
     contours = {s: eye_contour(s) for s in (1.0, -1.0)}
     targets = landmark_targets()
 
-    fixed_P: list[np.ndarray] = []  # exact 3-D points (eye margins)
-    fixed_q: list[np.ndarray] = []  # parameter points whose position comes from the surface
     holes: list[list[int]] = []
     edges: list[tuple[int, int]] = []
     n_fixed = 0
@@ -381,9 +374,6 @@ def build_neutral_mesh() -> dict:
 
     # landmark targets not already placed (brows, nose, jaw line, outer lips)
     lm_vertex = {}
-    up_idx = {}
-    for side, (ids, _) in eye_rings.items():
-        up_idx[side] = ids
     k1, k2 = EYE_SEG // 3, 2 * EYE_SEG // 3
     nU = EYE_SEG + 1
 
@@ -545,7 +535,7 @@ def _lash_mask(P: np.ndarray, contours: dict) -> np.ndarray:
     """Dark lash line along the lid margins (upper strong, lower light)."""
     out = np.zeros(len(P))
     for up, lo in contours.values():
-        for arc, strength, width in ((up, 1.0, 1.3), (lo, 0.55, 0.9)):
+        for arc, strength, width in ((up, 1.0, 1.9), (lo, 0.6, 1.0)):
             dense = np.vstack([np.linspace(arc[i], arc[i + 1], 4, endpoint=False)
                                for i in range(len(arc) - 1)] + [arc[-1:]])
             d = np.linalg.norm(P[:, None, :] - dense[None, :, :], axis=2).min(axis=1)
@@ -574,7 +564,7 @@ def _feature_masks(P: np.ndarray) -> dict:
     brow *= Z > 0.0
     nostril = np.zeros(len(P))
     for sgn in (1.0, -1.0):
-        nostril = np.maximum(nostril, np.exp(-(((X - 6.5 * sgn) / 2.6) ** 2 + ((Y + 44.2) / 1.4) ** 2)))
+        nostril = np.maximum(nostril, np.exp(-(((X - 6.0 * sgn) / 2.2) ** 2 + ((Y + 44.6) / 1.0) ** 2)))
     nostril *= Z > 15.0
     blush = np.exp(-(((np.abs(X) - 40.0) / 14.0) ** 2 + ((Y + 28.0) / 12.0) ** 2)) * (Z > -20)
     # short hair: above a hairline that runs from the forehead down over the temples to the ears
@@ -676,8 +666,8 @@ def build_face(name: str = "face", collection=None) -> FaceRig:
         v, f = _uv_sphere((0.0, 0.0, 0.0), (EYE_R, EYE_R, EYE_R), 40, 20)
         ob = _mesh_object(f"{name}_eye.{tag}", v, f, coll)  # origin at the eyeball centre
         ob.location = local_m_from_head_mm(np.array([[side * EYE_X, 0.0, 0.0]]))[0].tolist()
-        ob.data.materials.append(fmat.eye_material(f"{name}_eye", iris_radius_m=0.0058,
-                                                   pupil_radius_m=0.0022))
+        ob.data.materials.append(fmat.eye_material(f"{name}_eye", iris_radius_m=0.0064,
+                                                   pupil_radius_m=0.0025))
         eyes.append(ob)
     extra += eyes
     # teeth: upper fixed, lower on the jaw

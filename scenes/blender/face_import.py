@@ -98,7 +98,6 @@ def import_face(mesh_path, texture_path=None, landmarks68=None, scale_to_mm: flo
     scale_to_mm : mesh units -> mm (1000 for metres, 1 for mm).
     """
     import bpy
-    from mathutils import Matrix
 
     mesh_path, texture_path, lm, scale_to_mm = _check_inputs(mesh_path, texture_path, landmarks68,
                                                              scale_to_mm)
@@ -162,6 +161,5 @@ def import_face(mesh_path, texture_path=None, landmarks68=None, scale_to_mm: flo
     rig.origin_offset_mm = origin  # file coordinates (mm) of the head-frame origin
     rig.eye_radius_mm = anchors.eye_radius
     rig.margin_radius_mm = anchors.margin_radius
-    del Matrix
     bpy.context.view_layer.update()
     return rig

@@ -114,7 +114,7 @@ def skin_material(name: str = "face_skin", tone=(0.62, 0.40, 0.30)):
     # lips
     lipm = _attr(nodes, "mask_lip").outputs["Fac"]
     lip_n = _noise(nodes, links, rest, 0.9, 3.0, 0.6)
-    lip_col = _ramp(nodes, links, lip_n, [(0.3, (0.36, 0.10, 0.09, 1)), (0.7, (0.52, 0.18, 0.16, 1))])
+    lip_col = _ramp(nodes, links, lip_n, [(0.3, (0.30, 0.075, 0.07, 1)), (0.7, (0.42, 0.13, 0.12, 1))])
     col = _mix(nodes, links, lipm, skin_col, lip_col)
     # brows: streaky hair along x
     browm = _attr(nodes, "mask_brow").outputs["Fac"]
@@ -135,11 +135,11 @@ def skin_material(name: str = "face_skin", tone=(0.62, 0.40, 0.30)):
     lash = _attr(nodes, "mask_lash").outputs["Fac"]
     col = _mix(nodes, links, lash, col, (0.02, 0.012, 0.01, 1.0))
     nost = _attr(nodes, "mask_nostril").outputs["Fac"]
-    col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", nost, 0.9, clamp=True), col,
+    col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", nost, 0.8, clamp=True), col,
                (0.12, 0.05, 0.04, 1.0))
     links.new(col, bsdf.inputs["Base Color"])
     # roughness: lips glossier, brows matte
-    rough = _math(nodes, links, "ADD", 0.52, _math(nodes, links, "MULTIPLY", lipm, -0.2))
+    rough = _math(nodes, links, "ADD", 0.52, _math(nodes, links, "MULTIPLY", lipm, -0.05))
     rough = _math(nodes, links, "ADD", rough, _math(nodes, links, "MULTIPLY", browm, 0.3))
     links.new(_math(nodes, links, "ADD", rough, _math(nodes, links, "MULTIPLY", hairm, 0.25)),
               bsdf.inputs["Roughness"])

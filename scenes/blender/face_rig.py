@@ -547,6 +547,15 @@ class FaceRig:
         root_inv = np.array(self.root.matrix_world.inverted())
         return root_inv @ np.array(ob_eval.matrix_world)
 
+    @staticmethod
+    def _read_positions(me, buf: np.ndarray) -> None:
+        """Vertex positions into a float32 buffer (the position attribute's fast path)."""
+        pos = me.attributes.get("position")
+        if pos is not None and pos.data_type == "FLOAT_VECTOR":
+            pos.data.foreach_get("vector", buf)  # ~4 us for 4k vertices
+        else:
+            me.vertices.foreach_get("co", buf)  # ~200x slower on evaluated meshes
+
     def skin_vertices_head_mm(self, depsgraph=None) -> np.ndarray:
         """All evaluated (deformed) skin vertices (V, 3), head frame mm."""
         import bpy
@@ -555,11 +564,10 @@ class FaceRig:
         ob = self.skin.evaluated_get(dg)
         me = ob.data
         buf = np.empty(len(me.vertices) * 3, dtype=np.float32)
-        me.vertices.foreach_get("co", buf)
+        self._read_positions(me, buf)
         co = buf.reshape(-1, 3).astype(np.float64)
         M = self._local_to_root(ob)
-        co = co @ M[:3, :3].T + M[:3, 3]
-        return head_mm_from_local_m(co)
+        return head_mm_from_local_m(co @ M[:3, :3].T + M[:3, 3])
 
     def landmarks_head_mm(self, depsgraph=None) -> np.ndarray:
         """(42, 3) evaluated landmark positions, head frame mm (facemanifold.landmarks order)."""
@@ -569,9 +577,9 @@ class FaceRig:
         ob = self.skin.evaluated_get(dg)
         me = ob.data
         n = len(me.vertices)
-        if not hasattr(self, "_buf") or self._buf.shape[0] != 3 * n:
-            self._buf = np.empty(3 * n, dtype=np.float32)  # the native type: no slow conversion
-        me.vertices.foreach_get("co", self._buf)
+        if getattr(self, "_buf", None) is None or self._buf.shape[0] != 3 * n:
+            self._buf = np.empty(3 * n, dtype=np.float32)  # the native type: no conversion
+        self._read_positions(me, self._buf)
         co = self._buf.reshape(-1, 3)[self.landmark_vertex_indices].astype(np.float64)
         M = self._local_to_root(ob)
         return head_mm_from_local_m(co @ M[:3, :3].T + M[:3, 3])
@@ -616,7 +624,7 @@ def create_armature(name: str, anchors: Anchors, collection=None):
     bpy.ops.object.mode_set(mode="EDIT")
     try:
         ebones = {}
-        for bname, parent in BONE_PARENTS.items():
+        for bname in BONE_PARENTS:
             eb = arm.edit_bones.new(bname)
             h = local_m_from_head_mm(heads[bname][None])[0]
             eb.head = h.tolist()
@@ -667,6 +675,8 @@ def rig_skin(skin, root, verts_mm: np.ndarray, anchors: Anchors) -> dict:
         vg = skin.vertex_groups.new(name=bname)
         wv = weights.get(bname, np.zeros(len(verts_mm)))
         nz = wv > 1e-4
+        if bname == "head":  # fully static vertices get no group at all: the modifier skips them
+            nz &= wv < 1.0 - 1e-6
         for i, val in zip(idx[nz].tolist(), wv[nz].tolist()):
             vg.add([i], val, "REPLACE")
     mod = skin.modifiers.new("face_rig", "ARMATURE")
