@@ -71,7 +71,10 @@ dimension) the ``D x D`` tensor is formed and decomposed directly. Per-voter
 quantities (tangent rows, component weights) are precomputed in ``fit``; queries
 find their voters by brute force (one matrix-vector product) up to a few thousand
 samples and with a KD-tree beyond. The matrices are small: pin BLAS to one thread
-(``OPENBLAS_NUM_THREADS=1``) for the lowest latency on shared CPUs.
+(``OPENBLAS_NUM_THREADS=1``, set before numpy is imported; the library never sets
+it) for the lowest latency on shared CPUs. ``fit`` and the exact solver's Gram
+products are several times slower on a loaded machine without it; the fast
+single-point query avoids BLAS calls large enough to be threaded, so it is not.
 
 Fast single-point solver
 ------------------------
@@ -426,7 +429,9 @@ class TensorVoting:
             nearest = int(idx[0]) if dist[0] <= upper else int(self._tree.query(y)[1])
             return idx[dist <= upper], nearest
         # Brute force beats a KD-tree in high dimension for a few thousand samples.
-        d2 = self._sq_norms - 2.0 * (self.X_ @ y)
+        # einsum, not BLAS: a multi-threaded BLAS gemv here (n D above OpenBLAS's
+        # threading threshold) costs milliseconds of thread wake-ups on busy cores.
+        d2 = self._sq_norms - 2.0 * np.einsum("nd,d->n", self.X_, y)
         d2 += y @ y
         if k < d2.size:
             near = np.argpartition(d2, k - 1)[:k]
