@@ -54,13 +54,16 @@ def run() -> list[dict]:
         trk.step(test.frames[0])  # initialisation is timed separately
         init_s = trk.timings.get("initialise", 0.0)
         trk.timings.clear()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = [trk.step(f) for f in test.frames[1:]]
-        dt = time.perf_counter() - t0
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
         n = len(res)
         err = np.mean([np.linalg.norm(r.landmarks_2d - test.landmarks_2d[i + 1], axis=1).mean()
                        for i, r in enumerate(res) if r.success])
         rows.append({"name": f"track_fps_{name}", "value": n / dt, "unit": "frames/s",
+                     "target": TARGET_FPS})
+        # CPU time is less sensitive than wall time to other jobs on a shared machine
+        rows.append({"name": f"track_fps_cpu_{name}", "value": n / dc, "unit": "frames/s (CPU)",
                      "target": TARGET_FPS})
         for stage, s in sorted(trk.timings.items()):
             rows.append({"name": f"stage_{stage}_{name}", "value": 1000 * s / n,

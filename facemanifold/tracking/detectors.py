@@ -119,10 +119,10 @@ class LandmarkDetectors:
         part of the face at any resolution); None keeps the median training size.
     """
 
-    def __init__(self, *, method: str = "linear", patch_size: int = 11, train_radius: int = 6,
+    def __init__(self, *, method: str = "linear", patch_size: int = 15, train_radius: int = 6,
                  sigma: float = 1.0, ridge: float = 0.05, n_views: int = 3,
                  view_yaw: float = 15.0, weak_count: int = 40, ref_rms: float | None = 40.0,
-                 blur: float = 0.0, seed: int = 0):
+                 blur: float = 1.0, seed: int = 0):
         self.method = method
         self.blur = blur
         self.ref_rms = ref_rms
@@ -373,32 +373,18 @@ class LandmarkDetectors:
         prior = None
         if prior_sigma:
             prior = np.exp(-0.5 * (ox**2 + oy**2) / prior_sigma**2)
-        out = np.empty((n, 2))
-        conf = np.empty(n)
-        psr = np.empty(n)
-        side_mask = np.ones((2 * rad + 1, 2 * rad + 1), bool)
+        resp_all = np.empty((n, 2 * rad + 1, 2 * rad + 1))
         for i in range(n):
             region = cv2.getRectSubPix(canon, (side, side), (float(cpred[i, 0]), float(cpred[i, 1])))
             if self.method == "linear":
                 ncc = cv2.matchTemplate(region, self.weights_[v, i], cv2.TM_CCOEFF_NORMED)
-                resp = self.gain_[v, i] * ncc + self.bias_[v, i]
+                resp_all[i] = self.gain_[v, i] * ncc + self.bias_[v, i]
             else:
                 X = normalised_windows(region, p).reshape(-1, p * p).astype(np.float32)
                 _, raw = self.boost_[v][i].predict(X, flags=cv2.ml.STAT_MODEL_RAW_OUTPUT)
-                resp = 1.0 / (1.0 + np.exp(-raw.reshape(2 * rad + 1, 2 * rad + 1)))
-            score = resp if prior is None else resp * prior
-            k = int(np.argmax(score))
-            yk, xk = divmod(k, score.shape[1])
-            dx, dy = _subpixel(score, xk, yk)
-            out[i] = cpred[i] + (xk - rad + dx, yk - rad + dy)
-            conf[i] = min(max(float(resp[yk, xk]), 0.0), 1.0)
-            # peak-to-sidelobe ratio of the raw response (MOSSE, Bolme et al. 2010)
-            kr = int(np.argmax(resp))
-            yr, xr = divmod(kr, resp.shape[1])
-            side_mask[:] = True
-            side_mask[max(yr - 2, 0):yr + 3, max(xr - 2, 0):xr + 3] = False
-            lobe = resp[side_mask]
-            psr[i] = (float(resp[yr, xr]) - float(lobe.mean())) / (float(lobe.std()) + 1e-6)
+                resp_all[i] = 1.0 / (1.0 + np.exp(-raw.reshape(2 * rad + 1, 2 * rad + 1)))
+        out, conf, psr = _peaks(resp_all, prior)
+        out = cpred + out
         return Detections(points=apply_affine(Minv, out), confidence=conf, canonical_scale=scale,
                           psr=psr)
 
@@ -478,18 +464,43 @@ class LandmarkDetectors:
         return det
 
 
-def _subpixel(score: np.ndarray, x: int, y: int) -> tuple[float, float]:
-    """Parabolic peak refinement in x and y (0 at the border)."""
-    h, w = score.shape
-    dx = dy = 0.0
-    if 0 < x < w - 1:
-        a, b, c = score[y, x - 1], score[y, x], score[y, x + 1]
+def _peaks(resp: np.ndarray, prior: np.ndarray | None):
+    """Vectorised peak picking over (n, h, w) response maps.
+
+    Returns offsets (n, 2) from the window centre (parabolic sub-pixel refinement of the
+    prior-weighted peak), the raw response there clipped to [0, 1], and the peak-to-sidelobe
+    ratio of the raw response (sidelobe: the window minus 5 x 5 around the raw peak).
+    """
+    n, h, w = resp.shape
+    rad_y, rad_x = (h - 1) // 2, (w - 1) // 2
+    score = resp if prior is None else resp * prior[None]
+    flat = score.reshape(n, -1)
+    k = np.argmax(flat, axis=1)
+    yk, xk = np.divmod(k, w)
+    idx = np.arange(n)
+
+    def refine(a, b, c):
         den = a - 2 * b + c
-        if den < 0:
-            dx = min(max(0.5 * float(a - c) / float(den), -0.5), 0.5)
-    if 0 < y < h - 1:
-        a, b, c = score[y - 1, x], score[y, x], score[y + 1, x]
-        den = a - 2 * b + c
-        if den < 0:
-            dy = min(max(0.5 * float(a - c) / float(den), -0.5), 0.5)
-    return dx, dy
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.where(den < 0, 0.5 * (a - c) / den, 0.0)
+        return np.clip(d, -0.5, 0.5)
+
+    xl, xr = np.clip(xk - 1, 0, w - 1), np.clip(xk + 1, 0, w - 1)
+    yl, yr = np.clip(yk - 1, 0, h - 1), np.clip(yk + 1, 0, h - 1)
+    b = score[idx, yk, xk]
+    dx = np.where((xk > 0) & (xk < w - 1), refine(score[idx, yk, xl], b, score[idx, yk, xr]), 0.0)
+    dy = np.where((yk > 0) & (yk < h - 1), refine(score[idx, yl, xk], b, score[idx, yr, xk]), 0.0)
+    offsets = np.column_stack([xk - rad_x + dx, yk - rad_y + dy])
+    conf = np.clip(resp[idx, yk, xk], 0.0, 1.0)
+    # peak-to-sidelobe ratio (MOSSE, Bolme et al. 2010)
+    kr = np.argmax(resp.reshape(n, -1), axis=1)
+    yr0, xr0 = np.divmod(kr, w)
+    gy, gx = np.mgrid[0:h, 0:w]
+    lobe = (np.abs(gy[None] - yr0[:, None, None]) > 2) | (np.abs(gx[None] - xr0[:, None, None]) > 2)
+    cnt = lobe.reshape(n, -1).sum(1)
+    s1 = (resp * lobe).reshape(n, -1).sum(1)
+    s2 = (resp**2 * lobe).reshape(n, -1).sum(1)
+    mean = s1 / np.maximum(cnt, 1)
+    std = np.sqrt(np.maximum(s2 / np.maximum(cnt, 1) - mean**2, 0.0))
+    psr = (resp[idx, yr0, xr0] - mean) / (std + 1e-6)
+    return offsets, conf, psr

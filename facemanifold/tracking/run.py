@@ -277,7 +277,7 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
 
 def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method: str = "linear",
                                  n_views: int = 3, max_frames: int = 300,
-                                 patch_size: int = 11, train_radius: int = 6) -> dict:
+                                 patch_size: int = 15, train_radius: int = 6) -> dict:
     """Train landmark detectors on rendered folders (video.mp4 + groundtruth.json)."""
     from facemanifold.io.groundtruth import load_groundtruth  # training data, not tracking
     from facemanifold.io.video import iter_video

@@ -75,7 +75,7 @@ class TrackerConfig:
     lk_win: int = 21
     lk_levels: int = 3
     max_iter: int = 3
-    converge_px: float = 0.1
+    converge_px: float = 0.25
     search_radius: int | None = None  # canonical px; default: the detectors' train radius
     prior_sigma: float | None = 4.0
     min_agreement: float = 0.5
