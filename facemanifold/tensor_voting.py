@@ -660,8 +660,7 @@ class TensorVoting:
         s = l2 - p * p
         np.maximum(s, 0.0, out=s)
         np.sqrt(s, out=s)
-        s /= length  # sin(theta) of the 1-D component
-        np.minimum(s, 1.0, out=s)
+        s /= length  # sin(theta) of the 1-D component (<= 1: sqrt and / are monotone)
         s2 = s * s
         cp = p * inv_l  # signed cos(theta)
         neg_l2 = l2 * -self._inv_sigma2
