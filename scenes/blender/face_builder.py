@@ -301,8 +301,13 @@ def _resample_loop(loop: np.ndarray, n: int) -> np.ndarray:
     return np.column_stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])])
 
 
+FACE_SPACING_MM = 3.5  # background vertex spacing over the face (finer rings at eyes and lips)
+
+
 def _spacing_mm(rho: np.ndarray) -> np.ndarray:
-    return np.interp(rho, [0.0, 0.5, 0.85, 1.25, 1.9, 2.5, np.pi], [3.0, 3.2, 4.2, 7.0, 12.0, 16.0, 16.0])
+    f = FACE_SPACING_MM / 3.0
+    return np.interp(rho, [0.0, 0.5, 0.85, 1.25, 1.9, 2.5, np.pi],
+                     [3.0 * f, 3.2 * f, 4.2 * f, 7.0 * f, 12.0, 16.0, 16.0])
 
 
 def build_neutral_mesh() -> dict:

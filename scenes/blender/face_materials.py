@@ -80,7 +80,7 @@ def _ramp(nodes, links, fac, stops):
     return r.outputs["Color"]
 
 
-def skin_material(name: str = "face_skin", tone=(0.62, 0.40, 0.30)):
+def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33)):
     """Skin + lips + brows + nostrils, all on one mesh via point-attribute masks."""
     import bpy
 
