@@ -4,6 +4,7 @@ Figure 11), plus contact sheets and a summary.
 
     .venv/bin/python scripts/addon_stills.py --out addon_stills [--model MODEL.npz]
         [--spec scenes/quick.toml] [--samples 8] [--sequence blink_left] [--frames 9]
+        [--resolution W H] [--distance MM]
 
 Without ``--model`` a model is trained on the spot from the built-in face's own rig
 (16 activations per expression; ``ExpressionModel``, a few seconds) and saved as
@@ -38,7 +39,8 @@ def parse_args(argv):
     p.add_argument("--frames", type=int, default=9, help="frames of the sequence")
     p.add_argument("--resolution", type=int, nargs=2, default=None, metavar=("W", "H"),
                    help="image size (default: the spec's)")
-    p.add_argument("--distance", type=float, default=None, help="camera distance mm (default: the spec's)")
+    p.add_argument("--distance", type=float, default=450.0,
+                   help="camera-to-face distance, mm (default: %(default)s)")
     return p.parse_args(argv)
 
 
@@ -100,7 +102,7 @@ def main(argv=None) -> int:
         skin = bpy.context.active_object
         root = bake.face_root(skin)
         R = euler_to_rotation(-12.0, 4.0, 0.0)  # a little three-quarter view
-        root.matrix_world = Matrix(cv.root_matrix_world(R, [0.0, -10.0, args.distance or spec.camera.distance_mm],
+        root.matrix_world = Matrix(cv.root_matrix_world(R, [0.0, -10.0, args.distance],
                                                         rj.R_CAM, rj.T_CAM).tolist())
         summary = {"spec": str(args.spec), "samples": args.samples}
         if args.model is None:
@@ -116,8 +118,7 @@ def main(argv=None) -> int:
         t1 = time.perf_counter()
         assert bpy.ops.facemanifold.load_model(filepath=str(model_path)) == {"FINISHED"}
         summary["bake_seconds"] = round(time.perf_counter() - t1, 3)
-        src = operators.MODELS[str(Path(model_path).resolve())] if str(Path(model_path).resolve()) in operators.MODELS \
-            else next(iter(operators.MODELS.values()))
+        src = operators.get_model(str(model_path))  # the one load_model just read
         summary["backend"] = src.backend
         summary["shape_keys"] = len(skin.data.shape_keys.key_blocks) - 1
         idx = bake.landmark_indices(skin)
