@@ -353,3 +353,66 @@ def test_import_bad_inputs(bpy_env, exported, tmp_path):
         import_face(bad, landmarks68=lm68_m)
     with pytest.raises(ValueError, match="scale_to_mm"):
         import_face(d / "head.obj", landmarks68=lm68_m, scale_to_mm=0.0)
+
+
+# --------------------------------------------------------------------------- it renders as a face
+
+
+def test_tiny_render_has_dark_pupils_red_lips_dark_brows(face, bpy_env, tmp_path):
+    bpy = bpy_env
+    import cv2
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    from scenes.blender.face_rig import local_m_from_head_mm
+
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 4
+    scene.cycles.use_denoising = False
+    scene.render.resolution_x, scene.render.resolution_y = 320, 240
+    scene.render.resolution_percentage = 100
+    scene.view_settings.view_transform = "Standard"
+    world = bpy.data.worlds.new("test_world")
+    if world.node_tree is None:
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Strength"].default_value = 1.0
+    scene.world = world
+    cam = bpy.data.objects.new("test_cam", bpy.data.cameras.new("test_cam"))
+    cam.data.lens = 50.0
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    cam.location = (0.0, -0.30, -0.03)  # in front of the face (it looks down -Y)
+    cam.rotation_euler = (np.pi / 2, 0.0, 0.0)
+    light = bpy.data.objects.new("test_light", bpy.data.lights.new("test_light", "AREA"))
+    light.data.energy = 10.0
+    light.data.size = 0.3
+    light.location = (0.25, -0.5, 0.25)  # off-axis: no corneal highlight on the pupil
+    light.rotation_euler = (np.radians(60), 0.0, np.radians(27))
+    scene.collection.objects.link(light)
+    try:
+        face.set_activations(ZERO)
+        scene.render.filepath = str(tmp_path / "face.png")
+        bpy.ops.render.render(write_still=True)
+        im = cv2.imread(str(tmp_path / "face.png"))[:, :, ::-1].astype(float) / 255.0  # RGB
+        def px(p_mm):
+            w = local_m_from_head_mm(np.asarray(p_mm, float)[None])[0]
+            c = world_to_camera_view(scene, cam, Vector(w.tolist()))
+            v, u = int(round((1 - c.y) * 240 - 0.5)), int(round(c.x * 320 - 0.5))
+            return np.median(im[v - 1:v + 2, u - 1:u + 2].reshape(-1, 3), axis=0)
+
+        lm = face.landmarks_head_mm()
+        L = {n: lm[k] for k, n in enumerate(LANDMARK_NAMES)}
+        pupil = px([32.0, 0.0, 12.2])
+        skin = px(0.5 * (L["eye_left_lower_outer"] + L["mouth_left_corner"]))  # cheek
+        lip = px(0.5 * (L["lip_lower_mid"] + 0.5 * (L["mouth_left_corner"] + L["lip_lower_mid"])))
+        brow = px(L["brow_left_mid"] + [0.0, 0.5, 0.0])
+        forehead = px(L["brow_left_mid"] + [0.0, 18.0, 0.0])
+        lum = lambda c: float(c @ [0.3, 0.6, 0.1])
+        assert lum(pupil) < 0.5 * lum(skin), (pupil, skin)
+        assert lip[0] / lip[1] > 1.15 * skin[0] / skin[1], (lip, skin)
+        assert lum(brow) < 0.75 * lum(forehead), (brow, forehead)
+    finally:
+        for ob in (cam, light):
+            bpy.data.objects.remove(ob)
