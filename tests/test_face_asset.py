@@ -265,6 +265,12 @@ def _export_obj(face, path, with_uv=False):
     return verts[face.lm68_vertex_indices] / 1000.0
 
 
+def _remove_rig(bpy, rig):
+    """Delete an imported rig's objects (the built-in face stays for the other tests)."""
+    for ob in [*rig.objects, rig.root]:
+        bpy.data.objects.remove(ob)
+
+
 @pytest.fixture(scope="module")
 def exported(face, tmp_path_factory):
     d = tmp_path_factory.mktemp("byof")
@@ -276,7 +282,6 @@ def exported(face, tmp_path_factory):
 def test_import_gets_a_working_rig(bpy_env, exported):
     bpy = bpy_env
     d, lm68_m, _ = exported
-    bpy.ops.wm.read_factory_settings(use_empty=True)
     from scenes.blender.face_import import import_face
 
     # the file is offset (its origin is not between the eyes): the rig finds the eye centres
@@ -309,7 +314,7 @@ def test_import_gets_a_working_rig(bpy_env, exported):
         for a, b in LID_PAIRS["right"]:
             assert np.linalg.norm(lm[K[a]] - lm[K[b]]) > 6.0
     finally:
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        _remove_rig(bpy, rig)
 
 
 def test_import_with_texture_and_vertex_indices(bpy_env, exported, tmp_path):
@@ -319,7 +324,6 @@ def test_import_with_texture_and_vertex_indices(bpy_env, exported, tmp_path):
 
     tex = tmp_path / "skin.png"
     cv2.imwrite(str(tex), np.full((64, 64, 3), (120, 150, 200), np.uint8))
-    bpy.ops.wm.read_factory_settings(use_empty=True)
     from scenes.blender.face_import import import_face
 
     rig = import_face(d / "head_uv.obj", texture_path=tex, landmarks68=idx68, scale_to_mm=1000.0,
@@ -332,7 +336,7 @@ def test_import_with_texture_and_vertex_indices(bpy_env, exported, tmp_path):
         moved = _lm(rig, sadness=1.0) - n0
         assert np.linalg.norm(moved[list(REGIONS["brows"])], axis=1).max() > 3.0
     finally:
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        _remove_rig(bpy, rig)
 
 
 def test_import_bad_inputs(bpy_env, exported, tmp_path):
