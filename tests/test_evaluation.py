@@ -99,7 +99,7 @@ def test_evaluate_recognition(trained, renders, tmp_path):
     _, _, test = renders
     assert main(["evaluate", "recognition", str(trained), *map(str, test), "--out", str(tmp_path)]) == 0
     assert _header(tmp_path / "recognition.csv") == ["expression", "n_frames", "n_active",
-                                                     "accuracy", "spearman"]
+                                                     "accuracy", "spearman", "spearman_active"]
     doc = json.loads((tmp_path / "recognition.json").read_text())
     assert doc["accuracy"] >= 0.95
     assert all(r["spearman"] >= 0.98 for r in doc["rows"])

@@ -6,7 +6,8 @@
   manifold (Algorithm 2) and that expression's ground-truth activation over the
   held-out frames where no other expression is active (target >= 0.98 each), with
   L / L_max quantised to ``L_RESOLUTION`` so that tied ground truth (held apex,
-  neutral frames) is not ranked by rounding noise.
+  neutral frames) is not ranked by rounding noise. ``spearman_active`` repeats it on
+  the frames where the expression is active (a > 0), free of the neutral ties.
 Optional ``noise_px`` perturbs the deformations first (3-D Gaussian, as denoise).
 """
 
@@ -22,7 +23,7 @@ from facemanifold.evaluation._common import load_model, pyplot, save_figure, wri
 from facemanifold.evaluation.denoise import alone
 from facemanifold.landmarks import EXPRESSIONS
 
-COLUMNS = ["expression", "n_frames", "n_active", "accuracy", "spearman"]
+COLUMNS = ["expression", "n_frames", "n_active", "accuracy", "spearman", "spearman_active"]
 ACC_TARGET, RHO_TARGET = 0.95, 0.98
 #: L_scaled is compared at this resolution (0.1 % of the training range) for Spearman.
 L_RESOLUTION = 1e-3
@@ -70,9 +71,11 @@ def evaluate_recognition(model, seqs, out: Path, *, active: float = 0.5, noise_p
         # frames) would otherwise be ranked by the 1e-6 mm rounding of groundtruth.json
         Lq = np.round(L / L_RESOLUTION) * L_RESOLUTION
         rho = float(spearmanr(Lq, a).statistic) if np.ptp(a) > 0 else float("nan")
+        act = a > 0  # the ramp and apex only: no tied neutral frames
+        rho_act = float(spearmanr(Lq[act], a[act]).statistic) if np.ptp(a[act]) > 0 else float("nan")
         rows.append({"expression": e, "n_frames": int(len(L)), "n_active": int(len(hit)),
                      "accuracy": float(hit.mean()) if len(hit) else float("nan"),
-                     "spearman": rho, "_L": L, "_a": a})
+                     "spearman": rho, "spearman_active": rho_act, "_L": L, "_a": a})
     mixed = np.concatenate(mixed_hits) if mixed_hits else np.zeros(0, bool)
     n_act = sum(r["n_active"] for r in rows)
     acc = float(sum(r["accuracy"] * r["n_active"] for r in rows if r["n_active"]) / max(n_act, 1))
@@ -138,11 +141,12 @@ def _run(args: argparse.Namespace) -> int:
 
     s = evaluate_recognition(load_model(args.model), load_sequences(args.render_dirs, args.source),
                              args.out, noise_px=args.noise_px)
-    print(f"{'expression':<12} {'frames':>6} {'active':>6} {'acc':>6} {'spearman':>8}")
+    print(f"{'expression':<12} {'frames':>6} {'active':>6} {'acc':>6} {'spearman':>8} {'(a > 0)':>8}")
     for r in s["rows"]:
         acc = "n/a" if r["accuracy"] is None else f"{100 * r['accuracy']:.1f}%"
         rho = "n/a" if r["spearman"] is None else f"{r['spearman']:.4f}"
-        print(f"{r['expression']:<12} {r['n_frames']:>6} {r['n_active']:>6} {acc:>6} {rho:>8}")
+        rho_a = "n/a" if r["spearman_active"] is None else f"{r['spearman_active']:.4f}"
+        print(f"{r['expression']:<12} {r['n_frames']:>6} {r['n_active']:>6} {acc:>6} {rho:>8} {rho_a:>8}")
     t = s["targets"]
     mx = s["mixed_frames"]
     if mx["n"]:
