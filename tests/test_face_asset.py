@@ -339,6 +339,34 @@ def test_import_with_texture_and_vertex_indices(bpy_env, exported, tmp_path):
         _remove_rig(bpy, rig)
 
 
+def test_import_ply_with_vertex_indices(bpy_env, face, exported, tmp_path):
+    bpy = bpy_env
+    _, _, idx68 = exported
+    from scenes.blender.face_import import import_face
+
+    v, f = face.neutral_mesh_head_mm()
+    ply = tmp_path / "head.ply"
+    head = (f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face {len(f)}\nproperty list uchar int vertex_indices\nend_header\n")
+    ply.write_text(head + "".join(f"{a:.5f} {b:.5f} {c:.5f}\n" for a, b, c in v)
+                   + "".join(f"3 {a} {b} {c}\n" for a, b, c in f))
+    rig = import_face(ply, landmarks68=idx68, scale_to_mm=1.0)
+    try:
+        v2, f2 = rig.neutral_mesh_head_mm()
+        assert len(v2) == len(v) and len(f2) == len(f)
+        # same shape up to the head-frame origin (fitted eye centres vs the built-in ones)
+        d = (v2 - v)[idx68]
+        assert np.abs(d - d.mean(axis=0)).max() < 1e-3 and np.linalg.norm(d.mean(axis=0)) < 2.0
+        n0 = _lm(rig)
+        lm = _lm(rig, eyes_close=1.0)
+        for side in ("left", "right"):
+            for a, b in LID_PAIRS[side]:
+                assert np.linalg.norm(lm[K[a]] - lm[K[b]]) < 1.0
+        assert np.linalg.norm(_lm(rig, joy=1.0) - n0, axis=1)[list(REGIONS["mouth"])].max() > 5.0
+    finally:
+        _remove_rig(bpy, rig)
+
+
 def test_import_bad_inputs(bpy_env, exported, tmp_path):
     d, lm68_m, _ = exported
     from scenes.blender.face_import import import_face
