@@ -75,6 +75,19 @@ def test_tracks_synthetic_sequence(setup, prior):
         assert EXPRESSIONS[int(np.argmax(r.L))] == "surprise"
 
 
+def test_face_leaving_the_frame_is_flagged(setup):
+    train, det, surf, test = setup
+    frames = test.frames[:10].copy()
+    w = frames.shape[2]
+    for k, f in enumerate(range(4, 7)):  # slide the image left until the face is gone
+        shift = (k + 1) * w // 3
+        frames[f, :, : w - shift] = test.frames[f, :, shift:]
+        frames[f, :, w - shift:] = 60
+    res = Tracker(det, surf, test.K).track(frames)
+    ok = np.array([r.success for r in res])
+    assert ok[:4].all() and not ok[5:7].any() and ok[8:].all()
+
+
 def test_loss_and_recovery(setup):
     train, det, surf, test = setup
     frames = test.frames[:12].copy()
@@ -157,8 +170,10 @@ def test_cli_bad_inputs(render_dirs, tmp_path, capsys):
     for words in ("not found", "camera", "mismatch", "fx,fy,cx,cy"):
         assert words in err
     assert not out.exists()  # nothing written on bad input
-    # the face leaving the frame gives flagged frames, not a crash
-    assert main(["track", str(test / "video.mp4"), *base, "--K", "420,420,600,119.5"]) in (0, 1)
+    # intrinsics that cannot belong to this video
+    assert main(["track", str(test / "video.mp4"), *base, "--K", "420,420,600,119.5"]) == 1
+    assert "principal point" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def _few(render_dirs):
