@@ -143,7 +143,7 @@ def import_face(mesh_path, texture_path=None, landmarks68=None, scale_to_mm: flo
             raise InputError(f"texture_path: {mesh_path} has no UV coordinates for the texture")
         me.materials.append(fmat.image_material(f"{name}_skin", image))
     else:
-        me.materials.append(fmat.skin_material(f"{name}_skin"))
+        me.materials.append(fmat.skin_material(f"{name}_skin", features=False))
     extra = []
     if add_eyes:
         from scenes.blender.face_builder import _mesh_object, _uv_sphere

@@ -80,8 +80,45 @@ def _ramp(nodes, links, fac, stops):
     return r.outputs["Color"]
 
 
-def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33)):
-    """Skin + lips + brows + nostrils, all on one mesh via point-attribute masks."""
+def _map(nodes, links, value, lo, hi):
+    """Smoothstep of value from lo (0) to hi (1), clamped."""
+    m = nodes.new("ShaderNodeMapRange")
+    m.interpolation_type = "SMOOTHSTEP"
+    m.clamp = True
+    m.inputs["From Min"].default_value = lo
+    m.inputs["From Max"].default_value = hi
+    links.new(value, m.inputs["Value"])
+    return m.outputs["Result"]
+
+
+def _brow_band(nodes, links, rest):
+    """Eyebrow mask computed per shading point from the rest position (mm), so its edge is
+    smooth whatever the mesh density: an arch y = 19.5 - 0.0125 (|x| - 30)^2, 4.5 mm half-width
+    medially tapering to 2.2 mm at the tail, for 10 < |x| < 51 on the front of the head."""
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(rest, sep.inputs["Vector"])
+    ax = _math(nodes, links, "ABSOLUTE", sep.outputs["X"])
+    dx = _math(nodes, links, "SUBTRACT", ax, 30.0)
+    yc = _math(nodes, links, "SUBTRACT", 19.5, _math(nodes, links, "MULTIPLY",
+                                                      _math(nodes, links, "MULTIPLY", dx, dx), 0.0125))
+    dist = _math(nodes, links, "ABSOLUTE", _math(nodes, links, "SUBTRACT", sep.outputs["Y"], yc))
+    half = _math(nodes, links, "SUBTRACT", 4.5 + 0.065 * 12.0, _math(nodes, links, "MULTIPLY", ax, 0.065))
+    # a ragged edge: the band's half-width wobbles with fine noise (hairs)
+    wob = _noise(nodes, links, rest, 3.0, 2.0, 0.6)
+    half = _math(nodes, links, "ADD", half, _math(nodes, links, "MULTIPLY",
+                                                  _math(nodes, links, "SUBTRACT", wob, 0.5), 2.4))
+    band = _map(nodes, links, _math(nodes, links, "SUBTRACT", half, dist), -0.1, 1.3)
+    lat = _math(nodes, links, "MULTIPLY", _map(nodes, links, ax, 9.0, 14.0),
+                _map(nodes, links, _math(nodes, links, "SUBTRACT", 52.0, ax), 0.0, 5.0))
+    front = _map(nodes, links, sep.outputs["Z"], -2.0, 2.0)
+    return _math(nodes, links, "MULTIPLY", _math(nodes, links, "MULTIPLY", band, lat), front)
+
+
+def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bool = True):
+    """Skin + lips + brows + nostrils + hair, all on one mesh via point-attribute masks.
+
+    ``features=False`` (an imported face): no analytic brows; masks that the mesh lacks read 0.
+    """
     import bpy
 
     mat = bpy.data.materials.new(name)
@@ -117,13 +154,14 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33)):
     lip_col = _ramp(nodes, links, lip_n, [(0.3, (0.30, 0.075, 0.07, 1)), (0.7, (0.42, 0.13, 0.12, 1))])
     col = _mix(nodes, links, lipm, skin_col, lip_col)
     # brows: streaky hair along x
-    browm = _attr(nodes, "mask_brow").outputs["Fac"]
+    browm = _brow_band(nodes, links, rest) if features else _attr(nodes, "mask_brow").outputs["Fac"]
     mapn = nodes.new("ShaderNodeMapping")
-    mapn.inputs["Scale"].default_value = (0.25, 2.2, 1.0)
+    mapn.inputs["Scale"].default_value = (0.5, 2.6, 1.0)
     links.new(rest, mapn.inputs["Vector"])
     hair = _noise(nodes, links, mapn.outputs["Vector"], 2.0, 2.0, 0.6)
-    hairc = _ramp(nodes, links, hair, [(0.35, (0.025, 0.015, 0.01, 1)), (0.65, (0.09, 0.055, 0.035, 1))])
-    browf = _math(nodes, links, "MULTIPLY", browm, 0.95, clamp=True)
+    hairc = _ramp(nodes, links, hair, [(0.35, (0.015, 0.009, 0.006, 1)), (0.65, (0.06, 0.036, 0.022, 1))])
+    density = _math(nodes, links, "ADD", 0.72, _math(nodes, links, "MULTIPLY", hair, 0.5), clamp=True)
+    browf = _math(nodes, links, "MULTIPLY", browm, density, clamp=True)
     col = _mix(nodes, links, browf, col, hairc)
     hairm = _attr(nodes, "mask_hair").outputs["Fac"]
     hmap = nodes.new("ShaderNodeMapping")
