@@ -15,6 +15,11 @@ the eyes the surface is the lid sphere about the eyeball centre, so the lid marg
 on a sphere of radius ``MARGIN_R`` (just outside the eyeball) and slide over it when the
 rig rotates them.
 
+Measured (2-core shared CPU, bpy 5.0.1): 3488 skin vertices / ~6.9k triangles; building
+the face takes ~2 s; one ground-truth step (move the root, set two controls, evaluate the
+depsgraph, read the 42 landmarks) ~1.8 ms, of which reading the landmarks is ~0.1 ms.
+``scripts/face_stills.py`` renders the face at each expression apex for a visual check.
+
 All geometry here is numpy in the facemanifold head frame (mm: x subject's left, y up,
 z out of the face, origin between the eyeball centres); conversion to Blender happens
 once, in ``face_rig.local_m_from_head_mm``. Deterministic: no randomness at all.
