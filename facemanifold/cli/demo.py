@@ -1,4 +1,4 @@
-"""``facemanifold demo``: the main job. It grows as pipeline stages land."""
+"""``facemanifold demo``: the main job, end to end (see :mod:`facemanifold.demo`)."""
 
 from __future__ import annotations
 
@@ -10,23 +10,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
         help="run the end-to-end demo (the README's main job)",
-        description="Run every stage that exists on its defaults and write the results to --out.",
+        description="Render the training and test sequences, learn the expression manifolds "
+                    "(Table 1), run the denoising evaluation (Figure 7), train the detectors, "
+                    "track the test video and score it, synthesise a blink, and write "
+                    "DIR/report.html and DIR/metrics.json. Finished stages are reused; an "
+                    "interrupted run resumes.",
     )
-    p.add_argument("--out", type=Path, default=Path("facemanifold_demo"), help="output folder (default: %(default)s)")
-    p.add_argument("--quick", action="store_true", help="smaller, faster run")
+    p.add_argument("--out", type=Path, default=Path("facemanifold_demo"),
+                   help="output folder (default: %(default)s)")
+    p.add_argument("--quick", action="store_true",
+                   help="smaller, faster run (320x240, fewer frames, lighter protocol)")
     p.add_argument("--force", action="store_true", help="redo stages whose outputs exist")
+    p.add_argument("--quality", choices=("preview", "eval"), default=None,
+                   help="render quality of the videos (default: preview; eval is ~4x slower)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from facemanifold.demos.figure4 import run_figure4_demo
+    from facemanifold.demo import run_demo
 
-    out = Path(args.out)
-    png = out / "figure4.png"
-    if png.exists() and not args.force:
-        print(f"[demo] figure 4: reusing {png}")
-    else:
-        summary = run_figure4_demo(png, seed=0)
-        print(f"[demo] figure 4: {summary}")
-    print(f"[demo] outputs in {out}")
+    m = run_demo(args.out, quick=args.quick, force=args.force, quality=args.quality)
+    t = m["tracking"]
+    checks = [c for c in m["targets"] if c["passed"] is not None]
+    print(f"[demo] tracking: {t['mean_px']} px mean, rotation {t['rot_err_deg']} deg, "
+          f"expression accuracy {t['expr_accuracy']}, {t['fps']} frames/s")
+    print(f"[demo] checks passed: {sum(c['passed'] for c in checks)}/{len(checks)}; "
+          f"total {m['timings'].get('total_wall')} s")
+    print(f"[demo] report: {Path(args.out) / 'report.html'}")
     return 0

@@ -1,0 +1,134 @@
+"""``facemanifold demo``: the stage runner (resume, force, invalidation) and the quick demo
+run for real, end to end (Blender renders, training, evaluations, tracking, report)."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import pytest
+
+from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.pipeline import StageRunner
+
+
+# ------------------------------------------------------------------ StageRunner (fast)
+def test_stage_runner_reuse_force_and_dependencies(tmp_path):
+    calls = []
+
+    def stage(name, out):
+        def fn():
+            calls.append(name)
+            out.write_text(name)
+            return {"name": name}
+        return fn
+
+    a, b = tmp_path / "a.txt", tmp_path / "b.txt"
+    r = StageRunner(tmp_path, log=lambda s: None)
+    assert r.run("a", stage("a", a), outputs=[a]) == {"name": "a"}
+    r.run("b", stage("b", b), outputs=[b], deps=["a"])
+    assert calls == ["a", "b"]
+    # a second run reuses both
+    r2 = StageRunner(tmp_path, log=lambda s: None)
+    assert r2.run("a", stage("a", a), outputs=[a]) == {"name": "a"}
+    r2.run("b", stage("b", b), outputs=[b], deps=["a"])
+    assert calls == ["a", "b"] and r2.reused == {"a": True, "b": True}
+    # a missing output redoes the stage, and so its dependants
+    a.unlink()
+    r3 = StageRunner(tmp_path, log=lambda s: None)
+    r3.run("a", stage("a", a), outputs=[a])
+    r3.run("b", stage("b", b), outputs=[b], deps=["a"])
+    assert calls == ["a", "b", "a", "b"]
+    # changed settings redo a stage
+    r4 = StageRunner(tmp_path, log=lambda s: None)
+    r4.run("a", stage("a", a), outputs=[a], key={"quick": True})
+    assert calls[-1] == "a"
+    # --force redoes everything
+    r5 = StageRunner(tmp_path, force=True, log=lambda s: None)
+    r5.run("a", stage("a", a), outputs=[a], key={"quick": True})
+    r5.run("b", stage("b", b), outputs=[b], deps=["a"])
+    assert calls[-2:] == ["a", "b"]
+
+
+def test_stage_runner_interrupted_stage_is_redone(tmp_path):
+    out = tmp_path / "x.txt"
+    r = StageRunner(tmp_path, log=lambda s: None)
+    r.run("x", lambda: out.write_text("ok") and None, outputs=[out])
+
+    def boom():
+        out.write_text("half")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        StageRunner(tmp_path, force=True, log=lambda s: None).run("x", boom, outputs=[out])
+    # the old marker went before the re-run started: the half-written output is not trusted
+    assert not (tmp_path / ".stages" / "x.json").exists()
+    calls = []
+    StageRunner(tmp_path, log=lambda s: None).run("x", lambda: calls.append(1), outputs=[out])
+    assert calls == [1]
+
+
+def test_quick_specs_are_valid(tmp_path):
+    from facemanifold.demo import DemoConfig, combined_train_spec, test_spec, train_spec, views_spec
+    from facemanifold.scenespec import load_spec
+
+    quick, full = DemoConfig.make(True), DemoConfig.make(False)
+    text, blocks = combined_train_spec(quick)
+    assert list(blocks) == list(EXPRESSIONS)
+    for name, t in (("comb", text), ("test", test_spec(quick)), ("views", views_spec(full)),
+                    ("train", train_spec("joy", quick)), ("full_test", test_spec(full))):
+        p = tmp_path / f"{name}.toml"
+        p.write_text(t)
+        spec = load_spec(p)
+        assert spec.frames >= 10
+    assert load_spec(tmp_path / "full_test.toml").frames == 330
+    assert load_spec(tmp_path / "test.toml").camera.width == 320
+
+
+# ------------------------------------------------------------------ the quick demo (real)
+@pytest.mark.blender
+@pytest.mark.slow
+def test_quick_demo_end_to_end(tmp_path, blender_env):
+    from facemanifold.cli import main
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    # schema
+    assert set(m["dimensionality"]) == set(EXPRESSIONS)
+    assert all(0.0 <= v <= 1.0 for v in m["dimensionality"].values())
+    assert m["denoise"] and set(m["denoise"][0]) == {"method", "noise", "mean_px", "max_px",
+                                                    "within_2px"}
+    methods = {r["method"] for r in m["denoise"]}
+    assert {"Initial", "Tensor Voting"} <= methods and any("PCA" in x for x in methods)
+    t = m["tracking"]
+    for k in ("mean_px", "p95_px", "nme", "rot_err_deg", "trans_err_mm", "expr_accuracy",
+              "L_pearson", "blink_f1", "fps"):
+        assert k in t
+    assert set(t["L_pearson"]) == set(EXPRESSIONS) and set(t["blink_f1"]) == {"left", "right"}
+    for stage in ("render_train", "render_test", "train", "denoise", "detectors", "track",
+                  "score", "synthesize", "total_wall"):
+        assert m["timings"][stage] >= 0.0
+    # values: the pipeline really ran and worked
+    assert t["fps"] > 0 and math.isfinite(t["mean_px"])
+    assert t["mean_px"] < 3.0  # px on the 320x240 quick video
+    assert t["rot_err_deg"] < 10.0
+    tv = {r["noise"]: r["mean_px"] for r in m["denoise"] if r["method"] == "Tensor Voting"}
+    init = {r["noise"]: r["mean_px"] for r in m["denoise"] if r["method"] == "Initial"}
+    assert all(tv[k] < init[k] for k in tv)  # projecting on the manifolds removes noise
+    assert sum(m["dimensionality"].values()) / 8 > 0.5
+    # report: self-contained, with the figures, tables, marks and the overlay link
+    html = (out / "report.html").read_text()
+    assert len(re.findall(r'<img src="data:image/png;base64,', html)) >= 8
+    assert "src=\"http" not in html and "<script" not in html
+    for words in ("Table 1", "Figure 4", "Figure 7", "Figures 9-10", "Figure 11",
+                  "track/overlay.mp4", "load average", "pass", "target"):
+        assert words in html
+    for f in ("figure4.png", "tracked_contact_sheet.png", "track/overlay.mp4", "model/model.npz",
+              "model/detectors.npz", "eval/denoise/denoise.png", "synthesis/blink_left/strip.png"):
+        assert (out / f).is_file(), f
+    # a second run reuses every stage (nothing is rendered again)
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    m2 = json.loads((out / "metrics.json").read_text())
+    assert all(m2["reused"].values()) and m2["timings"]["total_wall"] < 60
