@@ -57,15 +57,52 @@ def bpy_env(tmp_path_factory):
             os.environ[k] = v
 
 
-@pytest.fixture(scope="module")
-def face(bpy_env):
-    bpy = bpy_env
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    from scenes.blender.face_builder import build_face
+def _rig_alive(bpy, rig) -> bool:
+    """True while every object of ``rig`` still exists and is in the current scene."""
+    if rig is None:
+        return False
+    try:
+        names = [ob.name for ob in (rig.root, *rig.objects)]
+    except ReferenceError:  # removed (a scene reset, read_homefile, objects.remove)
+        return False
+    scene_objects = bpy.context.scene.objects
+    return all(n in scene_objects and scene_objects[n] == ob
+               for n, ob in zip(names, (rig.root, *rig.objects)))
 
-    rig = build_face()
-    yield rig
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+
+class FaceCache:
+    """The built-in face, built once per module and rebuilt (in a fresh empty scene) whenever
+    something -- an earlier test, another test module in the same process -- reset the scene
+    or removed its objects, so no test ever touches a dead ``StructRNA``."""
+
+    def __init__(self, bpy):
+        self.bpy = bpy
+        self.rig = None
+        self.builds = 0
+
+    def get(self):
+        if not _rig_alive(self.bpy, self.rig):
+            from scenes.blender.face_builder import build_face
+
+            self.bpy.ops.wm.read_factory_settings(use_empty=True)
+            self.rig = build_face()
+            self.builds += 1
+        return self.rig
+
+
+@pytest.fixture(scope="module")
+def face_cache(bpy_env):
+    cache = FaceCache(bpy_env)
+    yield cache
+    bpy_env.ops.wm.read_factory_settings(use_empty=True)
+
+
+@pytest.fixture
+def face(face_cache):
+    """A live built-in face for each test (the module's build while it is intact)."""
+    rig = face_cache.get()
+    rig.set_activations(ZERO)
+    return rig
 
 
 def _lm(rig, **acts):
@@ -145,6 +182,74 @@ def test_build_is_deterministic(face):
     assert np.array_equal(a["verts"], b["verts"]) and np.array_equal(a["faces"], b["faces"])
     v, f = face.neutral_mesh_head_mm()
     assert np.allclose(v, a["verts"], atol=1e-4) and len(f) == len(a["faces"])
+
+
+YAW_SPEC = """
+frames = 7
+[camera]
+resolution = [320, 240]
+[[pose]]
+frame = 0
+[[pose]]
+frame = 1
+yaw = 20
+[[pose]]
+frame = 2
+yaw = -20
+[[pose]]
+frame = 3
+yaw = 30
+[[pose]]
+frame = 4
+yaw = -30
+[[pose]]
+frame = 5
+yaw = 40
+[[pose]]
+frame = 6
+yaw = -40
+"""
+
+
+def test_all_landmarks_visible_frontally_and_at_moderate_yaw(bpy_env, tmp_path):
+    """The pipeline's own visibility (``facemanifold render --gt-only``): nothing lies more than
+    2 mm in front of any landmark at neutral, frontally and at +-20 / +-30 degrees of yaw. The
+    inner eye corners (iBUG 39, 42) used to sit 3-5 mm under the lid / nose-side skin."""
+    from facemanifold.io.groundtruth import load_groundtruth
+    from facemanifold.render import render_scene
+
+    spec = tmp_path / "yaw.toml"
+    spec.write_text(YAW_SPEC)
+    render_scene(spec, tmp_path / "out", gt_only=True, progress=False)
+    gt = load_groundtruth(tmp_path / "out")
+    assert np.allclose(gt.euler_deg[:5, 0], [0, 20, -20, 30, -30]) and not gt.activations.any()
+    for f in range(5):
+        hidden = [LANDMARK_NAMES[k] for k in np.nonzero(~gt.visible[f])[0]]
+        assert not hidden, (f"yaw {gt.euler_deg[f, 0]:.0f}", hidden)
+    # at large yaw the nose hides the far eye's inner corner, the near one stays in sight
+    # (+yaw turns the face to the subject's left: the left eye is the far one)
+    li, ri = LANDMARK_NAMES.index("eye_left_inner"), LANDMARK_NAMES.index("eye_right_inner")
+    assert not gt.visible[5, li] and gt.visible[5, ri]
+    assert not gt.visible[6, ri] and gt.visible[6, li]
+
+
+def test_face_fixture_survives_a_scene_reset(face_cache, bpy_env):
+    """Tests (or other test modules in the same process) that reset the scene or remove
+    objects must not leave the shared face dead: the cache rebuilds it."""
+    bpy = bpy_env
+    rig = face_cache.get()
+    lm = _lm(rig)
+    builds = face_cache.builds
+    bpy.ops.wm.read_homefile(use_empty=True)
+    assert not _rig_alive(bpy, rig)
+    rig2 = face_cache.get()
+    assert rig2 is not rig and face_cache.builds == builds + 1
+    assert np.allclose(_lm(rig2), lm, atol=1e-4)
+    bpy.data.objects.remove(rig2.root)  # one object gone is enough
+    rig3 = face_cache.get()
+    assert rig3 is not rig2 and face_cache.builds == builds + 2
+    assert np.linalg.norm(_lm(rig3, joy=1.0) - lm, axis=1).max() > 3.0
+    assert face_cache.get() is rig3  # an intact build is reused
 
 
 # --------------------------------------------------------------------------- expressions
@@ -272,7 +377,8 @@ def _remove_rig(bpy, rig):
 
 
 @pytest.fixture(scope="module")
-def exported(face, tmp_path_factory):
+def exported(face_cache, tmp_path_factory):
+    face = face_cache.get()
     d = tmp_path_factory.mktemp("byof")
     lm68_m = _export_obj(face, d / "head.obj")
     _export_obj(face, d / "head_uv.obj", with_uv=True)

@@ -13,7 +13,9 @@ eye openings and the mouth slit as holes and the vermilion borders as constraint
 edges, so the landmark vertices sit exactly on the lid margins and lip contours. Near
 the eyes the surface is the lid sphere about the eyeball centre, so the lid margins lie
 on a sphere of radius ``MARGIN_R`` (just outside the eyeball) and slide over it when the
-rig rotates them.
+rig rotates them. Round each inner eye corner the skin is pulled back under a shallow
+funnel (``_canthus_funnel``) so the corner is not tucked under the lid/nose skin: all 42
+landmarks are visible frontally and at +-30 degrees of yaw.
 
 Measured (2-core shared CPU, bpy 5.0.1): 3488 skin vertices / ~6.9k triangles; building
 the face takes ~2 s; one ground-truth step (move the root, set two controls, evaluate the
@@ -280,6 +282,50 @@ def surface_points(q: np.ndarray, contours: dict) -> np.ndarray:
         P_sph = E + R[:, None] * v / np.linalg.norm(v, axis=1, keepdims=True)
         w = w_eye[sel][:, None]
         P[sel] = (1 - w) * P[sel] + w * P_sph
+    return _canthus_funnel(P, contours)
+
+
+CANTHUS_RISE = 0.3  # mm the skin may stand in front of an inner corner right next to it
+CANTHUS_SLOPE = 0.85  # ... plus this much per mm of frontal distance from the corner
+CANTHUS_REACH = 7.0  # mm: beyond this the funnel lets the skin alone
+CANTHUS_SOFT = 0.8  # mm: softness of the minimum (no crease where the funnel takes over)
+
+
+def _canthus_funnel(P: np.ndarray, contours: dict) -> np.ndarray:
+    """Keep the skin round each inner eye corner from overhanging it (returns P, changed in place).
+
+    On the lid sphere the inner corner lies far round the eyeball (its normal points mostly
+    medially), so the lid thickness and the nose-side skin stood 3-5 mm in front of it along
+    a frontal line of sight and buried the landmark. Here the skin near the corner is pulled
+    back along its ray from ``C`` (so the parameterisation's order is kept in a frontal view)
+    under a funnel: depth at most ``CANTHUS_RISE + CANTHUS_SLOPE * r`` in front of the corner
+    at frontal distance ``r``, through a smooth minimum that fades out by ``CANTHUS_REACH``.
+    The corner itself stays on the margin sphere at the bottom of a shallow, open recess, as a
+    real medial canthus: seen frontally and from the side, hidden only by the nose at large yaw.
+    """
+    for up, _lo in contours.values():
+        c = up[0]
+        near = (np.linalg.norm(P[:, :2] - c[:2], axis=1) < CANTHUS_REACH + 2.0) & (P[:, 2] > c[2] - 20.0)
+        if not np.any(near):
+            continue
+        Q = P[near]
+        dvec = Q - C
+        rho0 = np.linalg.norm(dvec, axis=1)
+        dvec /= rho0[:, None]
+        rho = rho0.copy()
+        for _ in range(4):  # the limit depends on the frontal position, which moves with rho
+            X = C + rho[:, None] * dvec
+            r = np.linalg.norm(X[:, :2] - c[:2], axis=1)
+            z0 = C[2] + rho0 * dvec[:, 2]
+            lim = c[2] + CANTHUS_RISE + CANTHUS_SLOPE * r
+            # C1 smooth min(z, limit): skin more than CANTHUS_SOFT under the limit is untouched
+            k = CANTHUS_SOFT
+            e = np.clip(z0 - lim + k, 0.0, 2.0 * k)
+            soft = z0 - e * e / (4.0 * k) - np.maximum(z0 - lim - k, 0.0)
+            fade = 1.0 - smoothstep((r - (CANTHUS_REACH - 3.0)) / 3.0)
+            z = z0 + fade * (soft - z0)
+            rho = (z - C[2]) / dvec[:, 2]
+        P[near] = C + rho[:, None] * dvec
     return P
 
 
