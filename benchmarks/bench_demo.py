@@ -26,7 +26,7 @@ def run() -> list[dict]:
     rows = [{"name": "quick demo, total wall", "value": round(wall, 1), "unit": "s",
              "target": f"<= {TARGET_QUICK_S:.0f}"}]
     for stage, sec in m["timings"].items():
-        if stage != "total_wall":
+        if stage != "total":
             rows.append({"name": f"quick demo stage {stage}", "value": round(sec, 2), "unit": "s",
                          "target": None})
     rows.append({"name": "tracking speed (quick test clip)", "value": m["tracking"]["fps"],

@@ -3,9 +3,9 @@
 Stages (each resumable, see :mod:`facemanifold.pipeline`; outputs under ``DIR``)::
 
     figure4         figure4.png                      Tensor Voting on a 2-D curve (Figure 4)
-    render_train    renders/train/<expr>/            the eight training sequences (video + GT)
+    render_train    renders/train/<expr>/            the eight training sequences (video + GT),
+                    renders/views/                   and a head-motion sequence for the detectors
     render_heldout  renders/heldout/<expr>/          held-out ground truth (full run only)
-    render_views    renders/views/                   head-motion sequence for the detectors
     render_test     renders/test/ (+ camera.json)    the test sequence
     train           model/model.npz                  eight expression manifolds
     dimensionality  eval/dimensionality/             Table 1
@@ -19,10 +19,14 @@ Stages (each resumable, see :mod:`facemanifold.pipeline`; outputs under ``DIR``)
     report          metrics.json, report.html
 
 ``--quick`` renders smaller (320x240, preview quality) and shorter: the eight training
-specs time-compressed into one sequence with head motion (one Blender start instead of
-nine; the blocks are split back into the eight expressions' samples), a compressed test
-clip, no separate held-out renders (the test clip's ground truth is the held-out set) and
-a lighter denoising protocol.
+specs time-compressed into one frontal sequence (one Blender start instead of eight; the
+blocks are split back into the eight expressions' samples), a shorter head-motion sequence
+for the detectors, a time-compressed test clip, no separate held-out renders (the test
+clip's ground truth is the held-out set) and a lighter denoising protocol.
+
+The videos are rendered at ``preview`` quality by default (``--quality eval`` follows the
+specs: 5 samples per pixel, about 4x slower), so the full run fits in about 20 minutes on
+two cores.
 """
 
 from __future__ import annotations
@@ -202,27 +206,40 @@ class _ProgressModel:
         return out
 
 
-def _render_many(jobs: list[tuple[str, Path, Path, dict]], workers: int, desc: str) -> dict:
+def _render_many(jobs: list[tuple[str, Path, Path, dict]], workers: int, desc: str,
+                 runner: StageRunner | None = None, group: str = "render",
+                 key: dict | None = None) -> dict:
     """Render (name, spec, out, kwargs) jobs, ``workers`` Blender children at a time; a bar
-    counts finished sequences (one child alone shows its frames)."""
+    counts finished sequences (one child alone shows its frames). With ``runner`` each
+    sequence is its own sub-stage ``<group>.<name>``: an interrupted stage resumes after
+    the sequences it finished."""
     from tqdm import tqdm
 
     from facemanifold.render import render_scene
 
+    def one(name, spec, out, kw, progress):
+        def fn():
+            res = render_scene(spec, out, progress=progress, **kw)
+            return {"frames": res.info["frames"], "seconds": res.info["timings_s"]["total"]}
+        if runner is None:
+            return fn()
+        outputs = [Path(out) / "groundtruth.json"]
+        if not kw.get("gt_only"):
+            outputs.append(Path(out) / "video.mp4")
+        return runner.run(f"{group}.{name}", fn, outputs=outputs,
+                          key={"stage": key, "spec": Path(spec).read_text(encoding="utf-8"),
+                               "kw": kw})
+
     infos: dict[str, dict] = {}
     if len(jobs) == 1 or workers <= 1:
         for name, spec, out, kw in jobs:
-            res = render_scene(spec, out, progress=True, **kw)
-            infos[name] = {"frames": res.info["frames"], "seconds": res.info["timings_s"]["total"]}
+            infos[name] = one(name, spec, out, kw, True)
         return infos
     with tqdm(total=len(jobs), desc=desc, unit="seq") as bar, \
             concurrent.futures.ThreadPoolExecutor(workers) as pool:
-        futs = {pool.submit(render_scene, spec, out, progress=False, **kw): name
-                for name, spec, out, kw in jobs}
+        futs = {pool.submit(one, name, spec, out, kw, False): name for name, spec, out, kw in jobs}
         for fut in concurrent.futures.as_completed(futs):
-            res = fut.result()
-            infos[futs[fut]] = {"frames": res.info["frames"],
-                                "seconds": res.info["timings_s"]["total"]}
+            infos[futs[fut]] = fut.result()
             bar.update(1)
     return infos
 
@@ -301,14 +318,13 @@ class Demo:
         R = self.runner
         self.p().mkdir(parents=True, exist_ok=True)
         R.run("figure4", self.figure4, outputs=[self.p("figure4.png")])
+        views = [self.views_dir] if self.views_dir is not None else []
         R.run("render_train", self.render_train, key=key,
-              outputs=[d / f for d in self.train_dirs for f in ("groundtruth.json", "video.mp4")])
+              outputs=[d / f for d in self.train_dirs + views
+                       for f in ("groundtruth.json", "video.mp4")])
         if self.cfg.heldout:
             R.run("render_heldout", self.render_heldout, key=key,
                   outputs=[d / "groundtruth.json" for d in self.heldout_dirs])
-        if self.views_dir is not None:
-            R.run("render_views", self.render_views, key=key,
-                  outputs=[self.views_dir / "video.mp4", self.views_dir / "groundtruth.json"])
         R.run("render_test", self.render_test, key=key,
               outputs=[self.test_dir / f for f in ("video.mp4", "groundtruth.json", "face.ply",
                                                    "camera.json")])
@@ -321,8 +337,7 @@ class Demo:
               outputs=[self.p("eval", "denoise", "denoise.json")])
         R.run("recognition", self.recognition, key=key, deps=["train", *held],
               outputs=[self.p("eval", "recognition", "recognition.json")])
-        det_deps = ["render_train"] + (["render_views"] if self.views_dir else [])
-        R.run("detectors", self.detectors, key=key, deps=det_deps,
+        R.run("detectors", self.detectors, key=key, deps=["render_train"],
               outputs=[self.p("model", "detectors.npz")])
         R.run("track", self.track, key=key, deps=["train", "detectors", "render_test"],
               outputs=[self.p("track", f) for f in ("track.csv", "track.json", "overlay.mp4")])
@@ -333,17 +348,16 @@ class Demo:
         R.run("synthesize", self.synthesize, key=key, deps=["train"],
               outputs=[self.p("synthesis", SYNTH_EXPRESSION, "strip.png")])
         # the report always runs (cheap): it reflects the timings of this run
-        t0 = time.perf_counter()
-        total = time.perf_counter() - t_start
-        metrics = self.metrics(load_start=load_start, wall=total)
         from facemanifold.report import write_report
 
-        metrics["timings"]["report"] = 0.0
-        write_report(self.out, metrics)
+        metrics = self.metrics(load_start=load_start)
+        t0 = time.perf_counter()
+        write_report(self.out, metrics)  # a first pass, to time it
         metrics["timings"]["report"] = round(time.perf_counter() - t0, 3)
-        metrics["timings"]["total_wall"] = round(time.perf_counter() - t_start, 3)
+        metrics["timings"]["total"] = round(sum(metrics["timings"].values()), 3)
+        metrics["this_run_wall_s"] = round(time.perf_counter() - t_start, 3)
         write_json(self.p("metrics.json"), metrics)
-        write_report(self.out, metrics)  # again, with its own time
+        write_report(self.out, metrics)
         return metrics
 
     def figure4(self):
@@ -357,28 +371,31 @@ class Demo:
         return path
 
     def render_train(self):
+        """The training sequences and the detectors' head-motion sequence, in one pool."""
         q = {"quality": self.cfg.quality}
+        views = []
+        if self.views_dir is not None:
+            views = [("views", self._spec("views", views_spec(self.cfg)), self.views_dir, q)]
         if self.cfg.quick:
             text, blocks = combined_train_spec(self.cfg)
             spec = self._spec("train_combined", text)
             write_json(self.p("specs", "train_combined_blocks.json"), blocks)
-            info = _render_many([("combined", spec, self.train_dirs[0], q)], 1, "render train")
-            return {"renders": info, "blocks": blocks}
-        jobs = [(e, self._spec(f"train_{e}", train_spec(e, self.cfg)), d, q)
-                for e, d in zip(EXPRESSIONS, self.train_dirs)]
-        return {"renders": _render_many(jobs, self.cfg.render_workers, "render train")}
+            jobs = [("combined", spec, self.train_dirs[0], q), *views]
+        else:
+            blocks = None
+            jobs = [(e, self._spec(f"train_{e}", train_spec(e, self.cfg)), d, q)
+                    for e, d in zip(EXPRESSIONS, self.train_dirs)] + views
+        info = _render_many(jobs, self.cfg.render_workers, "render train", self.runner,
+                            "render_train", self.cfg.key())
+        return {"renders": info, "blocks": blocks}
 
     def render_heldout(self):
         from facemanifold.evaluation.heldout import TRAIN_DIR, heldout_spec
 
         jobs = [(e, self._spec(f"heldout_{e}", heldout_spec(TRAIN_DIR / f"{e}.toml")), d,
                  {"gt_only": True}) for e, d in zip(EXPRESSIONS, self.heldout_dirs)]
-        return {"renders": _render_many(jobs, self.cfg.render_workers, "render held-out")}
-
-    def render_views(self):
-        spec = self._spec("views", views_spec(self.cfg))
-        return {"renders": _render_many([("views", spec, self.views_dir,
-                                          {"quality": self.cfg.quality})], 1, "render views")}
+        return {"renders": _render_many(jobs, self.cfg.render_workers, "render held-out",
+                                        self.runner, "render_heldout", self.cfg.key())}
 
     def render_test(self):
         from facemanifold.io.groundtruth import load_groundtruth
@@ -494,7 +511,9 @@ class Demo:
         return s
 
     # ---------------------------------------------------------------- metrics
-    def metrics(self, *, load_start, wall: float) -> dict:
+    def metrics(self, *, load_start) -> dict:
+        """metrics.json (``timings``: seconds of each stage when it last ran; ``total`` their
+        sum is added by :meth:`run`, with ``this_run_wall_s``)."""
         def jload(*parts):
             try:
                 return json.loads(self.p(*parts).read_text(encoding="utf-8"))
@@ -532,7 +551,7 @@ class Demo:
             "landmarks_3d_mm": g(trk, "landmarks_3d_mm", "mean"),
             "auc_nme_0.08": g(trk, "nme_outer_eye", "auc_at_0.08"),
         }
-        timings = {k: round(v, 3) for k, v in self.runner.timings.items()}
+        timings = {k: round(v, 3) for k, v in self.runner.timings.items() if "." not in k}
         return {
             "format": "facemanifold.demo", "version": 1,
             "mode": "quick" if self.cfg.quick else "full",
@@ -550,12 +569,13 @@ class Demo:
             "figure4": g(self.runner.results, "figure4", "summary"),
             "targets": _targets(dim, den, trk, tj, self.cfg, rec),
             "timings": timings,
-            "reused": dict(self.runner.reused),
+            "reused": {k: v for k, v in self.runner.reused.items() if "." not in k},
             "load_average": {"start": [round(x, 2) for x in load_start],
-                             "end": [round(x, 2) for x in os.getloadavg()]},
+                             "end": [round(x, 2) for x in os.getloadavg()],
+                             "stages_1min": {k: v for k, v in self.runner.loads.items()
+                                             if "." not in k}},
             "machine": machine_info(),
             "config": self.cfg.key(),
-            "wall_seconds_before_report": round(wall, 3),
         }
 
 

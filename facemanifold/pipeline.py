@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import time
 import uuid
 from collections.abc import Callable, Iterable
@@ -27,15 +28,26 @@ from typing import Any
 from facemanifold.io.atomic import write_json
 
 
+def _log(msg: str) -> None:
+    """Print above any progress bars (tqdm.write keeps them intact)."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        print(msg, flush=True)
+    else:
+        tqdm.write(msg)
+
+
 @dataclass
 class StageRunner:
     out_dir: Path
     force: bool = False
-    log: Callable[[str], None] = print
+    log: Callable[[str], None] = _log
     timings: dict[str, float] = field(default_factory=dict)
     results: dict[str, Any] = field(default_factory=dict)
     reused: dict[str, bool] = field(default_factory=dict)
     stamps: dict[str, str] = field(default_factory=dict)
+    loads: dict[str, float] = field(default_factory=dict)  # 1-min load average at each stage's end
 
     def _marker(self, name: str) -> Path:
         return Path(self.out_dir) / ".stages" / f"{name}.json"
@@ -91,6 +103,7 @@ class StageRunner:
             self.timings[name] = float(doc.get("seconds", 0.0))
             self.results[name] = doc.get("result")
             self.stamps[name] = doc.get("stamp")
+            self.loads[name] = doc.get("load_1min")
             self.reused[name] = True
             self.log(f"[demo] {name}: done before, reusing")
             return self.results[name]
@@ -104,10 +117,12 @@ class StageRunner:
         write_json(marker, {"stage": name, "seconds": seconds, "result": result,
                             "stamp": stamp, "key": key,
                             "deps": {d: self.stamp(d) for d in deps},
+                            "load_1min": round(os.getloadavg()[0], 2),
                             "finished": time.strftime("%Y-%m-%dT%H:%M:%S")})
         self.timings[name] = seconds
         self.results[name] = result
         self.stamps[name] = stamp
+        self.loads[name] = round(os.getloadavg()[0], 2)
         self.reused[name] = False
         self.log(f"[demo] {name}: {seconds:.1f} s")
         return result

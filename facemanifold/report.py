@@ -181,7 +181,7 @@ def write_report(out_dir: str | os.PathLike, m: dict) -> Path:
              ("expression accuracy", _fmt(None if tr.get('expr_accuracy') is None
                                           else round(100 * tr['expr_accuracy'], 1)) + " %"),
              ("tracking speed", f"{_fmt(tr.get('fps'))} frames/s"),
-             ("total time", f"{_fmt(m.get('timings', {}).get('total_wall', m.get('wall_seconds_before_report')))} s")]
+             ("total time", f"{_fmt(m.get('timings', {}).get('total'))} s")]
     for title, val in cards:
         parts.append(f"<div class='card'>{html.escape(title)}<b>{val}</b></div>")
     parts.append("</div>")
@@ -192,7 +192,7 @@ def write_report(out_dir: str | os.PathLike, m: dict) -> Path:
         "one expression and back), a test sequence (the head turns up to &plusmn;30&deg; while "
         "the face shows the eight expressions in turn, blinks and two mixed expressions)"
         + ("" if quick else ", held-out versions of the training sequences (re-timed, for the "
-           "denoising test) and a head-turning sequence for the landmark detectors") + ".",
+           "denoising test)") + " and a head-turning sequence to train the landmark detectors.",
         "<b>Learned</b> one expression manifold per expression from the training sequences' "
         "42 ground-truth 3-D landmarks, with Tensor Voting (Table 1, Figure 4).",
         "<b>Denoised</b> held-out face shapes with added noise by projecting them onto the "
@@ -344,9 +344,12 @@ def write_report(out_dir: str | os.PathLike, m: dict) -> Path:
                  "<i>reused</i> was finished by an earlier run and its time is that run's. A busy "
                  "machine (load average above the number of CPUs) inflates them.</p>")
     reused = m.get("reused", {})
-    rows = [[html.escape(k), _fmt(v), "reused" if reused.get(k) else ""]
+    loads = la.get("stages_1min") or {}
+    rows = [[html.escape(k), _fmt(v), _fmt(loads.get(k)), "reused" if reused.get(k) else ""]
             for k, v in m.get("timings", {}).items()]
-    parts.append(_table(["stage", "seconds", ""], rows, {1}))
+    parts.append(_table(["stage", "seconds", "load average at its end", ""], rows, {1, 2}))
+    parts.append(f"<p class='small'>This invocation took {_fmt(m.get('this_run_wall_s'))} s "
+                 "(stages reused from earlier runs cost nearly nothing).</p>")
     parts.append(f"<p class='small'>Outputs: <code>metrics.json</code> (all numbers above), "
                  f"<code>model/</code>, <code>eval/</code>, <code>track/</code>, "
                  f"<code>renders/</code>. Created {html.escape(str(m.get('created')))}.</p>")

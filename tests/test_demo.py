@@ -108,7 +108,7 @@ def test_quick_demo_end_to_end(tmp_path, blender_env):
         assert k in t
     assert set(t["L_pearson"]) == set(EXPRESSIONS) and set(t["blink_f1"]) == {"left", "right"}
     for stage in ("render_train", "render_test", "train", "denoise", "detectors", "track",
-                  "score", "synthesize", "total_wall"):
+                  "score", "synthesize", "total"):
         assert m["timings"][stage] >= 0.0
     # values: the pipeline really ran and worked
     assert t["fps"] > 0 and math.isfinite(t["mean_px"])
@@ -131,4 +131,5 @@ def test_quick_demo_end_to_end(tmp_path, blender_env):
     # a second run reuses every stage (nothing is rendered again)
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     m2 = json.loads((out / "metrics.json").read_text())
-    assert all(m2["reused"].values()) and m2["timings"]["total_wall"] < 60
+    assert all(m2["reused"].values()) and m2["this_run_wall_s"] < 60
+    assert m2["timings"]["track"] == m["timings"]["track"]  # the time it took when it ran

@@ -35,6 +35,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] tracking: {t['mean_px']} px mean, rotation {t['rot_err_deg']} deg, "
           f"expression accuracy {t['expr_accuracy']}, {t['fps']} frames/s")
     print(f"[demo] checks passed: {sum(c['passed'] for c in checks)}/{len(checks)}; "
-          f"total {m['timings'].get('total_wall')} s")
+          f"stages {m['timings'].get('total')} s, this run {m['this_run_wall_s']} s")
     print(f"[demo] report: {Path(args.out) / 'report.html'}")
     return 0
