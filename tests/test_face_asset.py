@@ -252,6 +252,40 @@ def test_face_fixture_survives_a_scene_reset(face_cache, bpy_env):
     assert face_cache.get() is rig3  # an intact build is reused
 
 
+def test_seed_varies_only_the_skin_texture(face, bpy_env):
+    bpy = bpy_env
+    from scenes.blender import face_materials as fmat
+    from scenes.blender.face_builder import build_face
+
+    assert fmat.texture_offset_mm(None) is None
+    assert fmat.texture_offset_mm(3) == fmat.texture_offset_mm(3) != fmat.texture_offset_mm(4)
+    # the default build reads the noise straight from rest_mm: today's texture
+    nodes = face.skin.data.materials[0].node_tree.nodes
+    assert "seed_offset" not in nodes
+    seeded = build_face(name="seeded", seed=3)
+    try:
+        nt = seeded.skin.data.materials[0].node_tree
+        off = nt.nodes["seed_offset"]
+        assert tuple(off.inputs[1].default_value) == pytest.approx(fmat.texture_offset_mm(3))
+        noise_in = [lk.from_node for lk in nt.links if lk.to_node.type in ("TEX_NOISE", "TEX_VORONOI")
+                    and lk.to_socket.name == "Vector"]
+        assert noise_in and all(n.type != "ATTRIBUTE" for n in noise_in)  # all shifted
+        assert len(nt.nodes) == len(nodes) + 1
+        v0, f0 = face.neutral_mesh_head_mm()
+        v1, f1 = seeded.neutral_mesh_head_mm()
+        assert np.array_equal(f0, f1) and np.allclose(v0, v1, atol=1e-6)
+        assert np.array_equal(seeded.landmark_vertex_indices, face.landmark_vertex_indices)
+        for k in ("mask_lip", "mask_brow", "mask_hair"):
+            a = np.empty(len(v0), np.float32)
+            b = np.empty(len(v0), np.float32)
+            face.skin.data.attributes[k].data.foreach_get("value", a)
+            seeded.skin.data.attributes[k].data.foreach_get("value", b)
+            assert np.array_equal(a, b), k
+    finally:
+        _remove_rig(bpy, seeded)
+    assert _rig_alive(bpy, face)
+
+
 # --------------------------------------------------------------------------- expressions
 
 

@@ -24,7 +24,8 @@ depsgraph, read the 42 landmarks) ~1.8 ms, of which reading the landmarks is ~0.
 
 All geometry here is numpy in the facemanifold head frame (mm: x subject's left, y up,
 z out of the face, origin between the eyeball centres); conversion to Blender happens
-once, in ``face_rig.local_m_from_head_mm``. Deterministic: no randomness at all.
+once, in ``face_rig.local_m_from_head_mm``. Deterministic: the geometry has no randomness at
+all; ``build_face(seed=...)`` varies only the skin texture's noise (``seed=None``: the default).
 """
 
 from __future__ import annotations
@@ -698,8 +699,13 @@ def _teeth_arch(y_top, height, z_front, half_w, depth, n=24):
 # --------------------------------------------------------------------------- build_face
 
 
-def build_face(name: str = "face", collection=None) -> FaceRig:
-    """Add the built-in rigged face to ``bpy.context.scene`` and return its FaceRig."""
+def build_face(name: str = "face", collection=None, seed: int | None = None) -> FaceRig:
+    """Add the built-in rigged face to ``bpy.context.scene`` and return its FaceRig.
+
+    ``seed``: ``None`` (default) -> the default skin texture; an int -> the same face with the
+    skin's procedural noise patterns shifted by a seed-drawn offset (geometry, landmarks, rig
+    and feature masks do not depend on it).
+    """
     import bpy
 
     coll = collection or bpy.context.scene.collection
@@ -712,7 +718,7 @@ def build_face(name: str = "face", collection=None) -> FaceRig:
     for k, m in data["masks"].items():
         at = me.attributes.new(f"mask_{k}", "FLOAT", "POINT")
         at.data.foreach_set("value", m.astype(np.float32))
-    me.materials.append(fmat.skin_material(f"{name}_skin"))
+    me.materials.append(fmat.skin_material(f"{name}_skin", seed=seed))
 
     contours = data["contours"]
     extra = []

@@ -91,10 +91,11 @@ def _map(nodes, links, value, lo, hi):
     return m.outputs["Result"]
 
 
-def _brow_band(nodes, links, rest):
+def _brow_band(nodes, links, rest, noise_vec=None):
     """Eyebrow mask computed per shading point from the rest position (mm), so its edge is
     smooth whatever the mesh density: an arch y = 19.5 - 0.0125 (|x| - 30)^2, 4.5 mm half-width
-    medially tapering to 2.2 mm at the tail, for 10 < |x| < 51 on the front of the head."""
+    medially tapering to 2.2 mm at the tail, for 10 < |x| < 51 on the front of the head.
+    ``noise_vec``: where the edge's wobble noise reads (default ``rest``; the seed's offset)."""
     sep = nodes.new("ShaderNodeSeparateXYZ")
     links.new(rest, sep.inputs["Vector"])
     ax = _math(nodes, links, "ABSOLUTE", sep.outputs["X"])
@@ -104,7 +105,7 @@ def _brow_band(nodes, links, rest):
     dist = _math(nodes, links, "ABSOLUTE", _math(nodes, links, "SUBTRACT", sep.outputs["Y"], yc))
     half = _math(nodes, links, "SUBTRACT", 4.5 + 0.065 * 12.0, _math(nodes, links, "MULTIPLY", ax, 0.065))
     # a ragged edge: the band's half-width wobbles with fine noise (hairs)
-    wob = _noise(nodes, links, rest, 3.0, 2.0, 0.6)
+    wob = _noise(nodes, links, rest if noise_vec is None else noise_vec, 3.0, 2.0, 0.6)
     half = _math(nodes, links, "ADD", half, _math(nodes, links, "MULTIPLY",
                                                   _math(nodes, links, "SUBTRACT", wob, 0.5), 2.4))
     band = _map(nodes, links, _math(nodes, links, "SUBTRACT", half, dist), -0.1, 1.3)
@@ -114,10 +115,25 @@ def _brow_band(nodes, links, rest):
     return _math(nodes, links, "MULTIPLY", _math(nodes, links, "MULTIPLY", band, lat), front)
 
 
-def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bool = True):
+def texture_offset_mm(seed) -> tuple[float, float, float] | None:
+    """The skin texture's noise offset (mm) for ``seed``: ``None`` -> no offset (the default)."""
+    if seed is None:
+        return None
+    import numpy as np
+
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED5C1]))
+    return tuple(float(v) for v in rng.uniform(-400.0, 400.0, 3))
+
+
+def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bool = True,
+                  seed: int | None = None):
     """Skin + lips + brows + nostrils + hair, all on one mesh via point-attribute masks.
 
     ``features=False`` (an imported face): no analytic brows; masks that the mesh lacks read 0.
+    ``seed``: ``None`` gives the default texture; an int shifts every noise / Voronoi pattern
+    (blotches, freckles, pores, lip and hair streaks) by a seed-drawn offset in ``rest_mm``
+    space, so each seed is a different skin with the same statistics. The feature masks (lips,
+    brow band, hair line, ...) are never shifted (only the brow edge's fine wobble is).
     """
     import bpy
 
@@ -126,7 +142,16 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     out = nodes.new("ShaderNodeOutputMaterial")
     bsdf = nodes.new("ShaderNodeBsdfPrincipled")
     links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
-    rest = _attr(nodes, "rest_mm").outputs["Vector"]
+    rest_mask = _attr(nodes, "rest_mm").outputs["Vector"]
+    rest = rest_mask  # the position the noise patterns read
+    offset = texture_offset_mm(seed)
+    if offset is not None:
+        add = nodes.new("ShaderNodeVectorMath")
+        add.operation = "ADD"
+        add.name = add.label = "seed_offset"
+        links.new(rest_mask, add.inputs[0])
+        add.inputs[1].default_value = offset
+        rest = add.outputs["Vector"]
 
     # skin albedo: large blotches, mid mottling, fine freckles and pores (scales are 1/mm)
     big = _noise(nodes, links, rest, 0.045, 3.0, 0.5)
@@ -154,7 +179,8 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     lip_col = _ramp(nodes, links, lip_n, [(0.3, (0.30, 0.075, 0.07, 1)), (0.7, (0.42, 0.13, 0.12, 1))])
     col = _mix(nodes, links, lipm, skin_col, lip_col)
     # brows: streaky hair along x
-    browm = _brow_band(nodes, links, rest) if features else _attr(nodes, "mask_brow").outputs["Fac"]
+    browm = (_brow_band(nodes, links, rest_mask, rest) if features
+             else _attr(nodes, "mask_brow").outputs["Fac"])
     mapn = nodes.new("ShaderNodeMapping")
     mapn.inputs["Scale"].default_value = (0.5, 2.6, 1.0)
     links.new(rest, mapn.inputs["Vector"])
