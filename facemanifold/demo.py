@@ -74,7 +74,7 @@ class DemoConfig:
         if not quick:
             return cls(quality=quality or "preview")
         return cls(quick=True, quality=quality or "preview", resolution=(320, 240),
-                   train_frames=16, test_frames=110, views_frames=40, heldout=False,
+                   train_frames=12, test_frames=90, views_frames=40, heldout=False,
                    detector_frames=150, noise_px=(1.0, 3.0, 5.0), repeats=3, per_expression=6,
                    sigma_factors=(), synth_frames=10)
 
