@@ -75,3 +75,22 @@ def test_mismatch_and_bad_files(surface, tmp_path):
     good = tmp_path / "face.ply"
     surface.mesh.export(good)
     assert len(load_face_mesh(good).faces) == len(surface.mesh.faces)
+
+
+def test_far_hit_through_a_hole_is_rejected():
+    """A ray missing the landmark's patch and hitting another part of the head (through an
+    eye opening, say) falls back to the ray point nearest the landmark."""
+    front = trimesh.creation.box(extents=(20.0, 20.0, 1.0))  # around the landmark, z ~ 0
+    back = trimesh.creation.box(extents=(200.0, 200.0, 1.0))
+    back.apply_translation([0.0, 0.0, -80.0])  # the back of the head
+    mesh = trimesh.util.concatenate([front, back])
+    S0 = np.array([[0.0, 0.0, 0.5], [5.0, 0.0, 0.5], [0.0, 5.0, 0.5]])
+    R = euler_to_rotation(0.0, 0.0, 0.0)
+    t = np.array([0.0, 0.0, 600.0])
+    target = np.array([[0.0, 0.0, 0.5], [30.0, 0.0, 0.5], [0.0, 5.0, 0.5]])  # #1 off the front
+    uv = project_head(target, R, t, K)
+    res = FaceSurface(mesh, S0).backproject(uv, R, t, K)
+    assert res.hit[[0, 2]].all() and not res.hit[1]
+    assert np.linalg.norm(res.points[1] - S0[1]) < 30.0  # not the 80-mm-deep back plane
+    far = FaceSurface(mesh, S0, max_jump=1e9).backproject(uv, R, t, K)
+    assert far.hit[1] and far.points[1, 2] < -70.0

@@ -17,7 +17,7 @@ from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.tracking.backproject import FaceSurface
 from facemanifold.tracking.detectors import LandmarkDetectors
 from facemanifold.tracking.synthetic import make_sequence, write_render_dir
-from facemanifold.tracking.tracker import Inference, NoPrior, Prior, Tracker
+from facemanifold.tracking.tracker import Inference, NoPrior, Prior, Tracker, TrackerConfig
 
 
 class LinearPrior:
@@ -212,3 +212,48 @@ def test_tracks_blender_quick_render(tmp_path, blender_env):
     m = json.loads((ev / "metrics.json").read_text())
     assert m["success_rate"] >= 0.7
     assert m["landmarks_2d_px"]["median"] < 2.0
+
+
+class LinePrior:
+    """One straight 'manifold' X = L b; records the noise_mm it was given."""
+
+    expressions = EXPRESSIONS
+
+    def __init__(self, b):
+        self.b = b / np.linalg.norm(b)
+        self.noise = []
+
+    def infer(self, X_tilde, *, noise_mm=None):
+        self.noise.append(noise_mm)
+        L = float(self.b @ X_tilde)
+        post = np.full(8, 1 / 8)
+        return Inference(X_hat=L * self.b, posterior=post, L=np.full(8, L), L_scaled=np.full(8, L))
+
+
+def test_ray_aware_inference_ignores_depth_along_the_rays(setup):
+    """X~ off the manifold only along the camera rays (what back-projection onto the neutral
+    mesh gets wrong) is pulled back onto the manifold by the ray-aware alternation."""
+    train, det, surf, test = setup
+    S0 = surf.neutral_shape
+    face = train.face
+    X_true = (face.shape({"surprise": 1.0}) - S0)
+    R, t = test.R[0], test.t[0]
+    o = -R.T @ t
+    d = S0 + X_true - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    rng = np.random.default_rng(0)
+    X_tilde = X_true + d * rng.normal(0, 4.0, (len(S0), 1))  # wrong depths only
+    hidden = np.zeros(len(S0), bool)
+    prior = LinePrior(X_true.ravel())
+    errs = {}
+    for k in (0, 50):
+        trk = Tracker(det, surf, test.K, prior, config=TrackerConfig(ray_iter=k, noise_mm=0.7))
+        _, X_hat = trk._infer(X_tilde, S0 + X_tilde, hidden, R, t, 1.0)
+        errs[k] = np.abs(X_hat - X_true).max()
+    assert errs[50] < 0.1 < errs[0]
+    assert prior.noise and all(v == 0.7 for v in prior.noise)
+    # 'auto': the detectors' calibrated error at the head's depth, in mm
+    trk = Tracker(det, surf, test.K, prior)
+    mm = trk.noise_for(t, 1.0)
+    assert 0.0 < mm < 5.0
+    assert Tracker(det, surf, test.K, prior, config=TrackerConfig(noise_mm=None)).noise_for(t, 1) is None

@@ -10,7 +10,7 @@ face for tests and benchmarks).
 
 A session::
 
-    facemanifold render scenes/train/tracking.toml --out renders/trk_train
+    facemanifold render scenes/tracking_train.toml --out renders/trk_train
     facemanifold train-detectors renders/trk_train --out models/detectors.npz
     facemanifold track renders/test/video.mp4 --model models/model.npz \\
         --detectors models/detectors.npz --out runs/test      # camera.json + face.ply

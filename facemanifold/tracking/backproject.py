@@ -67,11 +67,16 @@ class FaceSurface:
     max_offset : float
         Largest allowed distance (mm) from a landmark of ``S0`` to the mesh; beyond it the
         model and the mesh do not belong together and :class:`InputError` is raised.
+    max_jump : float
+        A whole-mesh hit farther than this (mm) from the landmark's reference position is
+        rejected (the ray fell through a hole onto another part of the head) and the miss
+        fallback is used.
     """
 
     def __init__(self, mesh: trimesh.Trimesh, neutral_shape: np.ndarray, *, radius: float = 15.0,
-                 max_offset: float = 3.0):
+                 max_offset: float = 3.0, max_jump: float = 25.0):
         S0 = check_points(neutral_shape, 3, "neutral_shape")
+        self.max_jump = float(max_jump)
         self.mesh = mesh
         self.neutral_shape = S0
         V = np.asarray(mesh.vertices, dtype=float)
@@ -152,7 +157,7 @@ class FaceSurface:
         d = d_cam @ R  # = (R^T d_cam^T)^T
         s = self._patch_hits(o, d)
         hit = np.isfinite(s)
-        pts = o[None] + s[:, None] * d
+        pts = o[None] + np.where(hit, s, 0.0)[:, None] * d
         miss = np.nonzero(~hit)[0]
         if len(miss):
             locs, ray_idx, _ = self.mesh.ray.intersects_location(
@@ -160,8 +165,11 @@ class FaceSurface:
             )
             for loc, k in zip(locs, ray_idx):
                 j = miss[k]
-                pts[j] = loc
-                hit[j] = True
+                # a hit far from the landmark is another part of the head (the ray went
+                # through a hole of the mesh, e.g. an eye opening): not this landmark
+                if np.linalg.norm(loc - ref[j]) <= self.max_jump:
+                    pts[j] = loc
+                    hit[j] = True
             still = miss[~hit[miss]]
             if len(still):
                 # closest point on the ray to the reference landmark

@@ -211,9 +211,15 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
     if det.n_landmarks != N_LANDMARKS:
         raise InputError(f"detectors {detectors} have {det.n_landmarks} landmarks, expected "
                          f"{N_LANDMARKS}")
-    S0 = S0_model
+    # S0 of X~ = S~ - S0 must be the landmarks of the mesh the rays hit: the back-projected
+    # points lie on that mesh, so any other S0 (e.g. a model trained on an older face
+    # asset) adds its offset to every X~ as a constant bias. The model itself only sees
+    # deformations, so its S0 is needed only when the mesh lists no landmarks.
+    S0 = S0_ply
     if S0 is None:
-        S0 = S0_ply if S0_ply is not None else getattr(det, "neutral_shape_", None)
+        S0 = S0_model if S0_model is not None else getattr(det, "neutral_shape_", None)
+    s0_offset = (float(np.max(np.linalg.norm(S0_model - S0, axis=1)))
+                 if S0_model is not None else None)
     if S0 is None:
         raise InputError(f"no neutral landmark positions: {face} lists no landmark vertices and "
                          "no model was given")
@@ -258,6 +264,8 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
         "camera": {"K": K.tolist(), "source": cam_src},
         "face_mesh": str(face), "model": str(model) if model else "none",
         "prior": type(prior).__name__, "detectors": str(detectors), "detector_method": det.method,
+        "neutral_shape": "face mesh landmarks" if S0_ply is not None else "model",
+        "model_S0_offset_mm": s0_offset,
         "expressions": list(expressions),
         "columns_note": "pose_T mm and pose_R axis-angle radians of the head->camera pose "
                         "(X_cam = R X_head + T); yaw/pitch/roll degrees (geometry.py); x/y "
