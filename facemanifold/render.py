@@ -23,7 +23,8 @@ from pathlib import Path
 from facemanifold.errors import FaceManifoldError, InputError
 from facemanifold.scenespec import QUALITIES, load_spec
 
-OUTPUTS = ("groundtruth.json", "face.ply", "contact_sheet.png", "render.json", "video.mp4")
+OUTPUTS = ("groundtruth.json", "face.ply", "camera.json", "contact_sheet.png", "render.json",
+           "video.mp4")
 _TAIL_LINES = 40
 
 

@@ -59,8 +59,15 @@ def test_quick_render_writes_consistent_groundtruth(quick):
     out, res = quick
     spec = load_spec(QUICK)
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["contact_sheet.png", "face.ply", "groundtruth.json", "render.json", "video.mp4"])
+        ["camera.json", "contact_sheet.png", "face.ply", "groundtruth.json", "render.json",
+         "video.mp4"])
     gt = load_groundtruth(out)
+    from facemanifold.tracking.run import load_camera  # what `facemanifold track` reads
+
+    K_file, size = load_camera(out / "camera.json")
+    np.testing.assert_allclose(K_file, gt.camera.K, atol=1e-9)
+    assert size == (320, 240)
+    assert json.loads((out / "camera.json").read_text())["format"] == "facemanifold.camera"
     F = spec.frames
     assert gt.n_frames == F and gt.image_size == (320, 240) and gt.fps == spec.fps
     assert gt.landmark_names == list(LANDMARK_NAMES) and gt.expressions == list(EXPRESSIONS)

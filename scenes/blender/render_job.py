@@ -537,6 +537,10 @@ def run_job(args) -> None:
         },
     )
     save_groundtruth(out / "groundtruth.json", gt)
+    # the calibration a tracker needs next to video.mp4 (`facemanifold track` reads it)
+    from facemanifold.tracking.run import write_camera
+
+    write_camera(out / "camera.json", K, (spec.camera.width, spec.camera.height))
     write_face_ply(out / "face.ply", np.asarray(verts, float), np.asarray(faces), lm_idx, lm68)
 
     t_video = 0.0
