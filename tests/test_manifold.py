@@ -150,6 +150,17 @@ def test_engine_injection_and_scale_rule():
     assert m2.sigma_ == 3.0
 
 
+def test_rounding_noise_on_repeated_frames_does_not_change_the_scale():
+    """Held frames of a posed head differ by float rounding (~1e-4 mm): still one shape."""
+    X, _ = synthetic_data()["joy"]
+    X = np.concatenate([X, np.repeat(X[:1], 10, axis=0), np.repeat(X[-1:], 10, axis=0)])
+    jitter = np.random.default_rng(3).normal(0.0, 1.2e-4, X.shape)
+    clean = ExpressionManifold(engine=ENGINE).fit(X)
+    noisy = ExpressionManifold(engine=ENGINE).fit(X + jitter)
+    assert noisy.sigma_ == pytest.approx(clean.sigma_, rel=1e-3)
+    assert np.mean(noisy.dimensions_ == 1) == pytest.approx(np.mean(clean.dimensions_ == 1))
+
+
 def test_bad_input_and_unfitted():
     m = ExpressionManifold(engine=ENGINE)
     with pytest.raises(NotFittedError):

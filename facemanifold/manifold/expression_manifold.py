@@ -71,15 +71,27 @@ def default_engine(**kwargs):
     return TensorVoting(**kwargs)
 
 
-def _distinct(X: np.ndarray, decimals: int = 9) -> tuple[np.ndarray, np.ndarray]:
+#: Samples closer than this (mm, Euclidean in R^126) are one shape: rendered frames
+#: of a held pose differ only by float rounding (~1e-4 mm), far below this.
+DUPLICATE_TOL_MM = 1e-2
+
+
+def _distinct(X: np.ndarray, tol: float = DUPLICATE_TOL_MM) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the distinct rows of X (first occurrences, in order) and, for every
-    row, the position of its distinct representative in that list."""
-    _, first, inverse = np.unique(np.round(X, decimals), axis=0, return_index=True,
-                                  return_inverse=True)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return first[order], rank[np.ravel(inverse)]
+    row, the position of its distinct representative in that list. Rows within
+    ``tol`` of an earlier representative are duplicates of it."""
+    reps: list[int] = []
+    owner = np.empty(len(X), dtype=int)
+    for i, x in enumerate(X):
+        if reps:
+            d = np.linalg.norm(X[reps] - x, axis=1)
+            j = int(np.argmin(d))
+            if d[j] <= tol:
+                owner[i] = j
+                continue
+        owner[i] = len(reps)
+        reps.append(i)
+    return np.asarray(reps, dtype=int), owner
 
 
 def scale_rule(X: np.ndarray, k: int = 2) -> float:
