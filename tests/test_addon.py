@@ -678,6 +678,9 @@ def test_closed_loop_render_track_import(addon, tmp_path, monkeypatch):
     print("closed loop (max px vs track.csv, mean px vs ground truth):", results)
     assert results["WEIGHTED"][0] <= 2.0, results  # the operator's default
     assert results["MAP"][0] <= 2.0, results
+    # The figure: mean distance to the original ground truth <= 2 px at 640x480.
+    scale_to_640 = 640.0 / gt.image_size[0]
+    assert results["WEIGHTED"][1] * scale_to_640 <= 2.0, results
 
 
 # --------------------------------------------------------------------------- installed zip
