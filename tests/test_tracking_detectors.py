@@ -85,3 +85,34 @@ def test_errors(tmp_path, data):
         LandmarkDetectors.load(bad)
     with pytest.raises(FileFormatError):
         LandmarkDetectors.load(tmp_path / "missing.npz")
+
+
+def test_lid_regressor_places_closing_lids_and_round_trips(tmp_path):
+    from facemanifold.tracking.detectors import fit_lids, lid_indices, predict_lids
+
+    train = make_sequence(16, seed=5, yaw_amp=6, expressions=("eyes_close",))
+    test = make_sequence(5, seed=5, yaw_amp=5, phase=1.0, expressions=("eyes_close",))
+    det = LandmarkDetectors(n_views=1).fit(train.frames, train.landmarks_2d)
+    fit_lids(det, train.frames, train.landmarks_2d, n_jitter=3)
+    ks = lid_indices()
+    neutral = make_sequence(5, seed=5, yaw_amp=5, phase=1.0, expressions=())
+    errs, errs0 = [], []
+    for f in range(len(test.frames)):
+        gt = test.landmarks_2d[f]
+        est = gt.copy()
+        est[ks] = neutral.landmarks_2d[f][ks]  # the lids stuck open, as the detectors do
+        out = predict_lids(det, test.frames[f], est, est)
+        errs.append(np.linalg.norm(out[ks] - gt[ks], axis=1))
+        errs0.append(np.linalg.norm(est[ks] - gt[ks], axis=1))
+    errs, errs0 = np.concatenate(errs), np.concatenate(errs0)
+    assert errs0.mean() > 1.0 and errs.mean() < 0.6 * errs0.mean()
+    det.save(tmp_path / "lid.npz")
+    again = LandmarkDetectors.load(tmp_path / "lid.npz")
+    np.testing.assert_allclose(again.lid_weights_, det.lid_weights_)
+    # a file without the regressor (older detectors) still loads; lids then pass through
+    det.lid_weights_ = None
+    det.save(tmp_path / "old.npz")
+    old = LandmarkDetectors.load(tmp_path / "old.npz")
+    assert old.lid_weights_ is None
+    est = test.landmarks_2d[0] + 0.5
+    np.testing.assert_array_equal(predict_lids(old, test.frames[0], est, est), est)

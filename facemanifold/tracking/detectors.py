@@ -19,6 +19,9 @@ Two detector types (``method``):
     normalised patches, positives within 1 px of the landmark, negatives >= 3 px away,
     evaluated at every offset of the search window.
 
+An optional per-eye upper-lid regressor (:func:`fit_lids`, :func:`predict_lids`; ridge on
+the normalised eye patch, ``lid_weights`` in the file; older files load without it).
+
 Parameters are saved as NPZ with ``allow_pickle=False`` (boosted models as the YAML text
 of ``cv2.ml`` FileStorage, held in string arrays), never as pickles.
 
@@ -405,6 +408,8 @@ class LandmarkDetectors:
         )
         if getattr(self, "neutral_shape_", None) is not None:
             arrays["neutral_shape"] = self.neutral_shape_
+        if getattr(self, "lid_weights_", None) is not None:
+            arrays["lid_weights"] = np.asarray(self.lid_weights_, float)
         if self.method == "boost":
             texts = []
             with tempfile.TemporaryDirectory() as tmp:
@@ -443,6 +448,12 @@ class LandmarkDetectors:
             det.bias_, det.gain_ = d["bias"], d["gain"]
             det.trained_ = d["trained"]
             det.neutral_shape_ = d.get("neutral_shape")
+            # eyelid regressor: absent in older files (the tracker then uses the detectors)
+            det.lid_weights_ = (np.asarray(d["lid_weights"], float) if "lid_weights" in d
+                                else None)
+            if det.lid_weights_ is not None and det.lid_weights_.shape != (
+                    2, LID_PATCH[0] * LID_PATCH[1] + 1, 2):
+                raise FileFormatError(f"{path}: lid regressor has shape {det.lid_weights_.shape}")
             thr = float(d["psr_threshold"]) if "psr_threshold" in d else float("nan")
             if np.isfinite(thr):
                 det.psr_threshold_ = thr
@@ -504,3 +515,144 @@ def _peaks(resp: np.ndarray, prior: np.ndarray | None):
     std = np.sqrt(np.maximum(s2 / np.maximum(cnt, 1) - mean**2, 0.0))
     psr = (resp[idx, yr0, xr0] - mean) / (std + 1e-6)
     return offsets, conf, psr
+
+
+# ---------------------------------------------------------------------- eyelid regressor
+#: iBUG-68 numbers of each eye: (corner a, corner b, upper lid 1, upper lid 2)
+LID_EYES_IBUG = ((36, 39, 37, 38), (42, 45, 43, 44))
+LID_PATCH = (24, 16)  # (w, h) samples of the eye patch
+LID_RIDGE = 1.0
+
+
+def _lid_indices() -> np.ndarray:
+    from facemanifold.landmarks import IBUG68_INDICES
+
+    return np.array([[IBUG68_INDICES.index(k) for k in eye] for eye in LID_EYES_IBUG])
+
+
+def lid_features(canon: np.ndarray, ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
+    """Normalised eye patch (canonical image) spanned by the eye corners ``ca``, ``cb``.
+
+    The patch is 1.5 eye widths wide and 1 high, centred on the corners' midpoint and
+    rotated with the corner line; returns (w * h,) zero-mean unit-norm intensities.
+    """
+    c = 0.5 * (ca + cb)
+    ex = cb - ca
+    width = max(float(np.linalg.norm(ex)), 1e-6)
+    ex = ex / width
+    ey = np.array([-ex[1], ex[0]])
+    if ey[1] < 0:
+        ey = -ey  # image y down
+    pw, ph = LID_PATCH
+    gx = (np.arange(pw) - (pw - 1) / 2) / pw * 1.5 * width
+    gy = (np.arange(ph) - (ph - 1) / 2) / ph * 1.0 * width
+    X = c[0] + gx[None, :] * ex[0] + gy[:, None] * ey[0]
+    Y = c[1] + gx[None, :] * ex[1] + gy[:, None] * ey[1]
+    patch = cv2.remap(canon, X.astype(np.float32), Y.astype(np.float32), cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE).astype(np.float64).ravel()
+    patch -= patch.mean()
+    patch /= np.linalg.norm(patch) + 1e-6
+    return patch
+
+
+def lid_indices() -> np.ndarray:
+    """Positions (in the 42 landmarks) of the upper lids the lid regressor places."""
+    return _lid_indices()[:, 2:].ravel()
+
+
+def _lid_frame(ca, cb):
+    c = 0.5 * (ca + cb)
+    ex = cb - ca
+    width = max(float(np.linalg.norm(ex)), 1e-6)
+    ex = ex / width
+    ey = np.array([-ex[1], ex[0]])
+    if ey[1] < 0:
+        ey = -ey
+    return c, ex, ey, width
+
+
+def fit_lids(det: LandmarkDetectors, images, landmarks_2d: np.ndarray, *, n_jitter: int = 8,
+             jitter_px: float = 0.5, seed: int = 0) -> LandmarkDetectors:
+    """Fit the per-eye upper-lid regressor (ridge on the normalised eye patch).
+
+    Target: each upper-lid landmark's offset from the corners' midpoint along the eye's
+    vertical axis, in eye widths. The warp and the corners are jittered (``jitter_px``
+    canonical px), like the tracker's estimate; the upper lids in the jittered estimate
+    are left at random open/closed positions so the warp does not leak the answer.
+    """
+    det._check_fitted()
+    L = np.asarray(landmarks_2d, float)
+    rng = np.random.default_rng(seed)
+    idx = _lid_indices()
+    feats: list[list[np.ndarray]] = [[], []]
+    targ: list[list[np.ndarray]] = [[], []]
+    for f in range(len(L)):
+        gray = to_gray(images[f])
+        for _ in range(n_jitter):
+            est = L[f] + rng.normal(0, 1.0, L[f].shape)
+            M = det.canonical_warp(est)
+            canon = det._smooth(cv2.warpAffine(gray, M, det.canvas_size_, flags=cv2.INTER_LINEAR,
+                                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
+            cgt = apply_affine(M, L[f])
+            for e in range(2):
+                ca = cgt[idx[e, 0]] + rng.normal(0, jitter_px, 2)
+                cb = cgt[idx[e, 1]] + rng.normal(0, jitter_px, 2)
+                c, _, ey, width = _lid_frame(ca, cb)
+                feats[e].append(lid_features(canon, ca, cb))
+                targ[e].append([(cgt[k] - c) @ ey / width for k in idx[e, 2:]])
+    def ridge(X, y):
+        A = X.T @ X + LID_RIDGE * np.diag(np.r_[np.ones(X.shape[1] - 1), 0.0])
+        return np.linalg.solve(A, X.T @ y)
+
+    W = np.zeros((2, LID_PATCH[0] * LID_PATCH[1] + 1, 2))
+    frame_of = np.repeat(np.arange(len(L)), n_jitter)
+    for e in range(2):
+        X = np.column_stack([np.array(feats[e]), np.ones(len(feats[e]))])
+        y = np.array(targ[e])
+        W[e] = ridge(X, y)
+        # undo the ridge's shrinkage towards the mean lid (a closing lid read as half
+        # open): a per-output gain a, b with y ~ a * pred + b, fitted on 2-fold held-out
+        # predictions (frames split even/odd)
+        pred = np.empty_like(y)
+        for k in range(2):
+            te = frame_of % 2 == k
+            pred[te] = X[te] @ ridge(X[~te], y[~te])
+        for j in range(y.shape[1]):
+            a, b = np.polyfit(pred[:, j], y[:, j], 1)
+            W[e][:, j] *= a
+            W[e][-1, j] += b
+    det.lid_weights_ = W
+    return det
+
+
+def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarray,
+                 points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Return ``points`` with the upper-lid landmarks placed by the lid regressor.
+
+    ``predicted`` (the current estimate) sets the canonical warp; the eye corners are taken
+    from ``points`` (the detections); each upper lid keeps its position along the eye axis
+    and gets the regressed offset across it.
+    """
+    W = getattr(det, "lid_weights_", None)
+    if W is None:
+        return points
+    gray = to_gray(image)
+    M = det.canonical_warp(predicted, weights)
+    Minv = invert_affine(M)
+    canon = det._smooth(cv2.warpAffine(gray, M, det.canvas_size_, flags=cv2.INTER_LINEAR,
+                                       borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
+    cp = apply_affine(M, points)
+    idx = _lid_indices()
+    out = cp.copy()
+    for e in range(2):
+        ca, cb = cp[idx[e, 0]], cp[idx[e, 1]]
+        c, ex, ey, width = _lid_frame(ca, cb)
+        x = np.r_[lid_features(canon, ca, cb), 1.0]
+        off = x @ W[e]
+        for j, k in enumerate(idx[e, 2:]):
+            along = (cp[k] - c) @ ex
+            out[k] = c + along * ex + off[j] * width * ey
+    res = np.asarray(points, float).copy()
+    ks = idx[:, 2:].ravel()
+    res[ks] = apply_affine(Minv, out[ks])
+    return res

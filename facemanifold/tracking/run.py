@@ -28,7 +28,7 @@ from facemanifold.errors import FileFormatError, InputError
 from facemanifold.io.atomic import atomic_temp_path, write_json, write_text
 from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
 from facemanifold.tracking.backproject import FaceSurface, load_face_mesh
-from facemanifold.tracking.detectors import LandmarkDetectors
+from facemanifold.tracking.detectors import LandmarkDetectors, fit_lids
 from facemanifold.tracking.tracker import FrameResult, NoPrior, Tracker, TrackerConfig
 
 CAMERA_FORMAT = "facemanifold.camera"
@@ -311,6 +311,7 @@ def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method:
                             train_radius=train_radius)
     t0 = time.perf_counter()
     det.fit(frames, np.array(L), np.array(yaw), np.array(vis))
+    fit_lids(det, frames, np.array(L))  # the per-eye upper-lid regressor (blinks)
     det.neutral_shape_ = np.asarray(S0, float)
     det.save(out)
     return {"frames": len(frames), "stride": stride, "seconds": time.perf_counter() - t0,

@@ -5,7 +5,7 @@ Per frame::
     theta   <- rigid head tracker (LK-propagated landmarks + robust eq. 10)
     u~      <- Lucas-Kanade positions (FB-checked), reprojections where LK failed
     repeat
-        u^      <- landmark detectors searched around u~
+        u^      <- landmark detectors searched around u~ (upper lids: the eyelid regressor)
         X~      <- back-project u^ onto the neutral mesh posed by theta, minus S0
         X^, P(c|X~, L), L <- prior.infer(X~)          (Algorithm 2, eqs. 9 and 11)
         (ray-aware: X~'s component along each camera ray <- X^'s, infer again; a few times)
@@ -23,6 +23,13 @@ estimate and projecting again is alternating projection between the observation 
 and the manifolds: the residual is measured only along the directions the camera sees.
 The prior also gets the observation noise (``noise_mm``, from the detectors' calibrated
 error at the head's depth) when it accepts one.
+
+Why the eyelid regressor: the upper-lid detectors stay confidently at the open-lid
+position (the crease above looks like an open lid), so the prior never saw a blink. If the
+detectors carry one (:func:`facemanifold.tracking.detectors.fit_lids`), a ridge regressor
+on the normalised eye patch places each upper lid across the eye axis; those points feed
+the inference but get ``lid_pose_weight`` in eq. 10 (scenes/test.toml preview: blink F1
+0.30/0.34 -> 0.61/0.68, expression accuracy 92% -> 99%, rotation 2.22 -> 2.42 deg).
 
 Loss of track: when few detections agree with the fitted shape (``agreement`` below
 ``min_agreement``) or the face leaves the image, the frame is flagged (success = 0) and
@@ -45,7 +52,7 @@ from facemanifold.errors import InputError
 from facemanifold.geometry import project_head, rotation_to_euler, rotation_to_rodrigues
 from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.tracking.backproject import FaceSurface
-from facemanifold.tracking.detectors import LandmarkDetectors
+from facemanifold.tracking.detectors import LandmarkDetectors, lid_indices, predict_lids
 from facemanifold.tracking.initialise import agreement, initialise
 from facemanifold.tracking.optical_flow import to_gray, track_points
 from facemanifold.tracking.pose import estimate_pose, visibility_weights
@@ -129,6 +136,10 @@ class TrackerConfig:
     #: prior is asked again (alternating projections between the observation lines and the
     #: manifolds); 0: the plain X~ of the paper
     ray_iter: int = 4
+    #: place the upper-lid landmarks by the detectors' eyelid regressor (if they have one)
+    use_lids: bool = True
+    #: weight in eq. 10 of the regressor-placed upper lids (relative to a detection)
+    lid_pose_weight: float = 0.0
 
 
 @dataclass
@@ -287,6 +298,11 @@ class Tracker:
                                         prior_sigma=cfg.prior_sigma, weights=vis * rel + 1e-3)
             if cfg.use_reliability:
                 det.points = u + rel[:, None] * (det.points - u)
+            lids = None
+            if cfg.use_lids and getattr(self.detectors, "lid_weights_", None) is not None:
+                lids = lid_indices()
+                det.points = predict_lids(self.detectors, gray, u, det.points,
+                                          weights=vis + 1e-3)
             self._add_time("detect", time.perf_counter() - tic)
             tic = time.perf_counter()
             bp = self.surface.backproject(det.points, R, t, self.K, reference=S)
@@ -300,6 +316,8 @@ class Tracker:
             self._add_time("prior", time.perf_counter() - tic)
             tic = time.perf_counter()
             w = vis * rel * np.maximum(det.confidence, 0.05)
+            if lids is not None:
+                w[lids] *= cfg.lid_pose_weight
             # Eq. 10 with P_i = S0 + X^_i. Because X~ is the back-projection under the current
             # theta, P_i reproduces u^ exactly wherever the prior leaves X~ unchanged, so with
             # a weak (or no) prior the pose would only random-walk. A down-weighted copy of
