@@ -29,7 +29,8 @@ position (the crease above looks like an open lid), so the prior never saw a bli
 detectors carry one (:func:`facemanifold.tracking.detectors.fit_lids`), a ridge regressor
 on the normalised eye patch places each upper lid across the eye axis; those points feed
 the inference but get ``lid_pose_weight`` in eq. 10 (scenes/test.toml preview: blink F1
-0.30/0.34 -> 0.61/0.68, expression accuracy 92% -> 99%, rotation 2.22 -> 2.42 deg).
+0.30/0.34 -> 0.56/0.68, expression accuracy 92% -> 99%, rotation 2.22 -> 2.25 deg with
+anchor 0.1; 2.42 deg with the former 0.3).
 
 Loss of track: when few detections agree with the fitted shape (``agreement`` below
 ``min_agreement``) or the face leaves the image, the frame is flagged (success = 0) and
@@ -124,8 +125,10 @@ class TrackerConfig:
     #: neutral shape S0, robustly: deformed landmarks become outliers) or 'auto' ('neutral'
     #: for NoPrior, whose X^ = X~ carries no information about the pose, else 'model')
     pose_points: str = "auto"
-    #: weight of the neutral-shape anchor added to eq. 10 in 'model' mode; 0 disables it
-    anchor: float = 0.3
+    #: weight of the neutral-shape anchor added to eq. 10 in 'model' mode; 0 disables it.
+    #: scenes/test.toml (preview, lid regressor on): 0.3 / 0.2 / 0.1 / 0.05 / 0 give rotation
+    #: 2.42 / 2.39 / 2.25 / 2.25 / 2.32 deg, 2-D mean 1.02 / 1.00 / 0.95 / 0.94 / 0.95 px
+    anchor: float = 0.1
     #: observation noise (mm per coordinate) passed to ``prior.infer(..., noise_mm=)`` when
     #: the prior takes it: a number, or 'auto' (the detectors' calibrated median landmark
     #: error, in image pixels, scaled to mm at the head's depth), or None (the prior's own)
