@@ -621,9 +621,19 @@ def _targets(dim, den, trk, tj, cfg: DemoConfig, rec=None) -> list[dict]:
         if rot is not None:
             add("Tracking", "head rotation error, mean (deg)", round(rot, 2),
                 f"<= {tg.get('rotation_mean_deg', 1.5)}", rot <= tg.get("rotation_mean_deg", 1.5))
-        acc = trk.get("expressions", {}).get("accuracy")
+        ex = trk.get("expressions", {})
+        acc = ex.get("accuracy")
         add("Tracking", "expression recognised (frames with a clear expression)",
-            None if acc is None else round(acc, 3), "no fixed target", None)
+            None if acc is None else round(acc, 3), ">= 0.90",
+            None if acc is None else acc >= 0.90)
+        for expr, r in (ex.get("pearson_L") or {}).items():
+            if r is not None:  # None: the expression is absent from the test clip
+                add("Tracking", f"Pearson r of L vs activation: {expr}", round(r, 3), ">= 0.95",
+                    r >= 0.95)
+        for eye in ("left", "right"):
+            f1 = (ex.get("blink", {}).get(eye) or {}).get("f1")
+            if f1 is not None:
+                add("Tracking", f"blink F1, {eye} eye", round(f1, 3), ">= 0.95", f1 >= 0.95)
         fps = tj.get("tracking_fps")
         if fps is not None:
             add("Tracking", "speed (frames/s, this machine, shared CPU)", round(fps, 1),
