@@ -21,6 +21,20 @@ def _nodes(mat):
     return nt, nt.nodes, nt.links
 
 
+def _principled_material(name: str):
+    """A new material whose emptied node tree holds a Principled BSDF wired to the output.
+
+    Returns (material, nodes, links, bsdf)."""
+    import bpy
+
+    mat = bpy.data.materials.new(name)
+    _, nodes, links = _nodes(mat)
+    out = nodes.new("ShaderNodeOutputMaterial")
+    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
+    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    return mat, nodes, links, bsdf
+
+
 def _attr(nodes, name, kind="GEOMETRY"):
     a = nodes.new("ShaderNodeAttribute")
     a.attribute_type = kind
@@ -135,13 +149,8 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     space, so each seed is a different skin with the same statistics. The feature masks (lips,
     brow band, hair line, ...) are never shifted (only the brow edge's fine wobble is).
     """
-    import bpy
 
-    mat = bpy.data.materials.new(name)
-    nt, nodes, links = _nodes(mat)
-    out = nodes.new("ShaderNodeOutputMaterial")
-    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
-    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    mat, nodes, links, bsdf = _principled_material(name)
     rest_mask = _attr(nodes, "rest_mm").outputs["Vector"]
     rest = rest_mask  # the position the noise patterns read
     offset = texture_offset_mm(seed)
@@ -228,11 +237,7 @@ def eye_material(name: str = "face_eye", iris_radius_m=0.0058, pupil_radius_m=0.
 
     if name in bpy.data.materials:
         return bpy.data.materials[name]
-    mat = bpy.data.materials.new(name)
-    nt, nodes, links = _nodes(mat)
-    out = nodes.new("ShaderNodeOutputMaterial")
-    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
-    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    mat, nodes, links, bsdf = _principled_material(name)
     tc = nodes.new("ShaderNodeTexCoord")
     sep = nodes.new("ShaderNodeSeparateXYZ")
     links.new(tc.outputs["Object"], sep.inputs["Vector"])
@@ -268,13 +273,8 @@ def eye_material(name: str = "face_eye", iris_radius_m=0.0058, pupil_radius_m=0.
 
 
 def teeth_material(name: str = "face_teeth"):
-    import bpy
 
-    mat = bpy.data.materials.new(name)
-    nt, nodes, links = _nodes(mat)
-    out = nodes.new("ShaderNodeOutputMaterial")
-    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
-    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    mat, nodes, links, bsdf = _principled_material(name)
     tc = nodes.new("ShaderNodeTexCoord")
     sep = nodes.new("ShaderNodeSeparateXYZ")
     links.new(tc.outputs["Object"], sep.inputs["Vector"])
@@ -291,13 +291,8 @@ def teeth_material(name: str = "face_teeth"):
 
 
 def mouth_material(name: str = "face_mouth"):
-    import bpy
 
-    mat = bpy.data.materials.new(name)
-    nt, nodes, links = _nodes(mat)
-    out = nodes.new("ShaderNodeOutputMaterial")
-    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
-    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    mat, nodes, links, bsdf = _principled_material(name)
     bsdf.inputs["Base Color"].default_value = (0.16, 0.04, 0.04, 1.0)
     bsdf.inputs["Roughness"].default_value = 0.6
     return mat
@@ -305,13 +300,8 @@ def mouth_material(name: str = "face_mouth"):
 
 def image_material(name: str, image):
     """Image-textured material on the mesh's active UV map (bring-your-own-face)."""
-    import bpy
 
-    mat = bpy.data.materials.new(name)
-    nt, nodes, links = _nodes(mat)
-    out = nodes.new("ShaderNodeOutputMaterial")
-    bsdf = nodes.new("ShaderNodeBsdfPrincipled")
-    links.new(bsdf.outputs["BSDF"], out.inputs["Surface"])
+    mat, nodes, links, bsdf = _principled_material(name)
     tex = nodes.new("ShaderNodeTexImage")
     tex.image = image
     uv = nodes.new("ShaderNodeUVMap")
