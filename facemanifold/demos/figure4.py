@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from facemanifold.io.atomic import atomic_temp_path
+from facemanifold.evaluation._common import pyplot, save_figure
 from facemanifold.tensor_voting import TensorVoting
 
 GRID = 60
@@ -58,11 +58,9 @@ def run_figure4_demo(png_path: str | os.PathLike, seed: int = 0) -> str:
         One line: median tangent error on the inliers and saliency ROC AUC
         (inliers against outliers).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import PowerNorm
+
+    plt = pyplot()
 
     X, true_tangent = figure4_samples(seed)
     n_in = true_tangent.shape[0]
@@ -124,9 +122,7 @@ def run_figure4_demo(png_path: str | os.PathLike, seed: int = 0) -> str:
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)
         ax.set_aspect("equal")
-    with atomic_temp_path(png_path) as tmp:
-        fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)
+    save_figure(fig, png_path, dpi=100)
     return (
         f"Figure 4: {n_in} curve samples + {len(X) - n_in} outliers, sigma={tv.sigma_:.4f}: "
         f"median tangent error {median_error:.2f} deg, saliency ROC AUC {auc:.3f} -> {png_path}"
