@@ -94,3 +94,57 @@ def test_far_hit_through_a_hole_is_rejected():
     assert np.linalg.norm(res.points[1] - S0[1]) < 30.0  # not the 80-mm-deep back plane
     far = FaceSurface(mesh, S0, max_jump=1e9).backproject(uv, R, t, K)
     assert far.hit[1] and far.points[1, 2] < -70.0
+
+
+def _trimesh_first_hits(mesh, o, d):
+    """Reference: trimesh's ray caster, first hit per ray (inf: none)."""
+    locs, ray_idx, _ = mesh.ray.intersects_location(np.repeat(o[None], len(d), axis=0), d,
+                                                    multiple_hits=False)
+    s = np.full(len(d), np.inf)
+    if len(ray_idx):
+        s[ray_idx] = np.einsum("ij,ij->i", np.reshape(locs, (-1, 3)) - o, d[ray_idx])
+    return s
+
+
+def _reference_backproject(surface, uv, R, t, radius=15.0):
+    """The documented semantics written with trimesh only: the first hit on the landmark's
+    patch (triangles with a vertex within ``radius`` of S0_i); else the first whole-mesh
+    hit if within max_jump of the reference; else the ray point nearest the reference."""
+    mesh, S0 = surface.mesh, surface.neutral_shape
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    o = -R.T @ t
+    ray = np.column_stack([(uv - K[:2, 2]) / np.diag(K)[:2], np.ones(len(uv))])
+    d = ray / np.linalg.norm(ray, axis=1, keepdims=True) @ R
+    pts, hit = np.zeros((len(uv), 3)), np.zeros(len(uv), bool)
+    whole = _trimesh_first_hits(mesh, o, d)
+    for i in range(len(uv)):
+        sel = np.min(np.linalg.norm(V[F] - S0[i], axis=2), axis=1) < radius
+        patch = trimesh.Trimesh(V, F[sel], process=False)
+        s = _trimesh_first_hits(patch, o, d[i:i + 1])[0]
+        if np.isfinite(s):
+            pts[i], hit[i] = o + s * d[i], True
+        elif np.isfinite(whole[i]) and np.linalg.norm(o + whole[i] * d[i] - S0[i]) <= surface.max_jump:
+            pts[i], hit[i] = o + whole[i] * d[i], True
+        else:
+            pts[i] = o + max((S0[i] - o) @ d[i], 0.0) * d[i]
+    return pts, hit, o, d
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_fast_ray_casting_equals_trimesh(surface, seed):
+    """The culled vectorised Moller-Trumbore (patches, then the whole mesh) gives what the
+    same rules give with trimesh's general ray caster, on random poses and detections
+    (some far off the landmark, some off the face)."""
+    rng = np.random.default_rng(seed)
+    R = euler_to_rotation(*rng.uniform([-45, -25, -15], [45, 25, 15]))
+    t = np.array([*rng.uniform(-40, 40, 2), rng.uniform(400, 800)])
+    uv = project_head(surface.neutral_shape, R, t, K) + rng.normal(0.0, 6.0, (42, 2))
+    uv[rng.choice(42, 4, replace=False)] += rng.uniform(-60, 60, (4, 2))  # beyond the patch
+    uv[rng.integers(42)] = rng.uniform(0, 640), rng.uniform(0, 480)
+    res = surface.backproject(uv, R, t, K)
+    pts, hit, o, d = _reference_backproject(surface, uv, R, t)
+    np.testing.assert_array_equal(res.hit, hit)
+    np.testing.assert_allclose(res.points, pts, atol=1e-6)
+    # the whole-mesh first hit itself, for every ray (hits and misses)
+    np.testing.assert_allclose(surface.mesh_first_hits(o, d), _trimesh_first_hits(surface.mesh, o, d),
+                               atol=1e-6)
