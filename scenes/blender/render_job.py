@@ -270,103 +270,154 @@ def occluded_by_triangles(points_cam: np.ndarray, verts_cam: np.ndarray, tris: n
     Pure numpy; camera at the origin, points and vertices in the camera frame (mm, z forward).
     Triangles are projected to normalised image coordinates, candidate (point, triangle)
     pairs are found by 2D bounding box and depth, and the hit depth is interpolated
-    perspective-correctly (``1/z`` is linear on the image).
+    perspective-correctly (``1/z`` is linear on the image). Works on 1-D per-coordinate
+    arrays with ``take`` (gathers from (n, 2) arrays and strided columns are several times
+    slower); every per-pair test is the same arithmetic as the first version's.
     """
     P = np.asarray(points_cam, dtype=float)
     V = np.asarray(verts_cam, dtype=float)
-    T = np.asarray(tris, dtype=np.int64)
+    T = np.asarray(tris)
     out = np.zeros(len(P), bool)
-    if len(T) == 0:
+    if len(T) == 0 or len(P) == 0:
         return out
-    z = V[:, 2]
+    z = np.ascontiguousarray(V[:, 2])
     front = z > 1e-6
-    q = V[:, :2] / np.where(front, z, 1.0)[:, None]
-    pq = P[:, :2] / P[:, 2:3]
-    plo, phi = pq.min(axis=0), pq.max(axis=0)
+    zs = np.where(front, z, 1.0)
+    u, v = V[:, 0] / zs, V[:, 1] / zs
+    pz = np.ascontiguousarray(P[:, 2])
+    pu, pv = P[:, 0] / pz, P[:, 1] / pz
+    ulo, uhi, vlo, vhi = pu.min(), pu.max(), pv.min(), pv.max()
     # cull with per-vertex bit flags, gathered once per corner: a triangle is kept if it is wholly
     # in front of the camera, has a corner nearer than the farthest point, and is not wholly on
     # one side of the points' bounding box (exact: no triangle that could cover a point is lost)
-    flags = (front.astype(np.uint8)
-             | ((z < P[:, 2].max() - eps_mm) << 1).astype(np.uint8)
-             | ((q[:, 0] < plo[0]) << 2).astype(np.uint8) | ((q[:, 0] > phi[0]) << 3).astype(np.uint8)
-             | ((q[:, 1] < plo[1]) << 4).astype(np.uint8) | ((q[:, 1] > phi[1]) << 5).astype(np.uint8))
-    fa, fb, fc = flags[T[:, 0]], flags[T[:, 1]], flags[T[:, 2]]
-    f_all, f_any = fa & fb & fc, fa | fb | fc
-    T = T[((f_all & 1) != 0) & ((f_any & 2) != 0) & ((f_all & 0b111100) == 0)]
-    # elementwise minima: numpy's axis-1 reductions over 3 columns are ~10x slower
-    zmin = np.minimum(np.minimum(z[T[:, 0]], z[T[:, 1]]), z[T[:, 2]])
-    qa, qb, qc = q[T[:, 0]], q[T[:, 1]], q[T[:, 2]]
-    lo = np.minimum(np.minimum(qa, qb), qc)
-    hi = np.maximum(np.maximum(qa, qb), qc)
+    flags = front.view(np.uint8) | ((z < pz.max() - eps_mm).view(np.uint8) << 1)
+    flags |= ((u < ulo).view(np.uint8) << 2) | ((u > uhi).view(np.uint8) << 3)
+    flags |= ((v < vlo).view(np.uint8) << 4) | ((v > vhi).view(np.uint8) << 5)
+    ta, tb, tc = (np.ascontiguousarray(T[:, k], dtype=np.intp) for k in range(3))
+    fa, fb, fc = flags.take(ta), flags.take(tb), flags.take(tc)
+    f_all = fa & fb & fc
+    keep = np.flatnonzero(((f_all & 0b111101) == 1) & (((fa | fb | fc) & 2) != 0))
+    ta, tb, tc = ta.take(keep), tb.take(keep), tc.take(keep)
+    ua, ub, uc = u.take(ta), u.take(tb), u.take(tc)
+    lo_u = np.minimum(np.minimum(ua, ub), uc)
+    hi_u = np.maximum(np.maximum(ua, ub), uc)
     # candidate (point, triangle) pairs: points sorted by u, a u-range per triangle by bisection
-    order = np.argsort(pq[:, 0], kind="stable")
-    us = pq[order, 0]
-    first = np.searchsorted(us, lo[:, 0], side="left")
-    count = np.searchsorted(us, hi[:, 0], side="right") - first
-    jj = np.repeat(np.arange(len(T)), count)
-    if len(jj) == 0:
+    order = np.argsort(pu, kind="stable")
+    us = pu.take(order)
+    first = np.searchsorted(us, lo_u, side="left")
+    count = np.searchsorted(us, hi_u, side="right") - first
+    sel = np.flatnonzero(count)
+    if len(sel) == 0:
         return out
-    starts = np.repeat(np.cumsum(count) - count, count)
-    ii = order[np.repeat(first, count) + np.arange(len(jj)) - starts]
-    keep = (lo[jj, 1] <= pq[ii, 1]) & (hi[jj, 1] >= pq[ii, 1])
-    ii, jj = ii[keep], jj[keep]
-    keep = zmin[jj] < P[ii, 2] - eps_mm
-    ii, jj = ii[keep], jj[keep]
-    if len(ii) == 0:
+    count = count.take(sel)
+    jj = np.repeat(sel, count)
+    starts = np.cumsum(count) - count
+    ii = order.take(np.repeat(first.take(sel) - starts, count) + np.arange(len(jj)))
+    # v-range and depth per pair (gathered only for the u-candidates)
+    ta, tb, tc = ta.take(jj), tb.take(jj), tc.take(jj)
+    va, vb, vc = v.take(ta), v.take(tb), v.take(tc)
+    pvi = pv.take(ii)
+    za, zb, zc = z.take(ta), z.take(tb), z.take(tc)
+    pzi = pz.take(ii) - eps_mm
+    keep = ((np.minimum(np.minimum(va, vb), vc) <= pvi) & (np.maximum(np.maximum(va, vb), vc) >= pvi)
+            & (np.minimum(np.minimum(za, zb), zc) < pzi))
+    k = np.flatnonzero(keep)
+    if len(k) == 0:
         return out
-    a, b, c, p = qa[jj], qb[jj], qc[jj], pq[ii]
-    v0, v1, v2 = b - a, c - a, p - a
-    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    ii, pvi, pzi = ii.take(k), pvi.take(k), pzi.take(k)
+    ta, tb, tc = ta.take(k), tb.take(k), tc.take(k)
+    va, vb, vc, za, zb, zc = va.take(k), vb.take(k), vc.take(k), za.take(k), zb.take(k), zc.take(k)
+    ua, ub, uc = u.take(ta), u.take(tb), u.take(tc)
+    pui = pu.take(ii)
+    # barycentric coordinates on the image (same arithmetic as before, per pair)
+    v0u, v0v = ub - ua, vb - va
+    v1u, v1v = uc - ua, vc - va
+    v2u, v2v = pui - ua, pvi - va
+    den = v0u * v1v - v1u * v0v
     good = np.abs(den) > 1e-18
     den = np.where(good, den, 1.0)
-    l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
-    l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    l1 = (v2u * v1v - v1u * v2v) / den
+    l2 = (v0u * v2v - v2u * v0v) / den
     l0 = 1.0 - l1 - l2
     inside = good & (l0 >= 0) & (l1 >= 0) & (l2 >= 0)
-    zt = z[T[jj]]
-    z_hit = 1.0 / (l0 / zt[:, 0] + l1 / zt[:, 1] + l2 / zt[:, 2])
-    hit = inside & (z_hit < P[ii, 2] - eps_mm)
+    z_hit = 1.0 / (l0 / za + l1 / zb + l2 / zc)
+    hit = inside & (z_hit < pzi)
     out[ii[hit]] = True
     return out
 
-
 class OccluderGeometry:
-    """Evaluated triangles of the render objects, in the camera frame, refreshed per frame."""
+    """Evaluated triangles of the render objects, in the camera frame, refreshed per frame.
+
+    Meshes without modifiers or shape keys (eyes, teeth, mouth, occluder) never change shape:
+    their vertices are read once and only their ``matrix_world`` is applied per frame. Deformed
+    meshes (the skin) are read through the position attribute (the fast path). Vertices are
+    kept as (3, n) rows, so one small matrix product per object maps them straight into the
+    camera frame and ``occluded_by_triangles`` gets contiguous x, y, z rows; the triangles of
+    all objects are concatenated once."""
 
     def __init__(self, objects):
         self.objects = [ob for ob in objects if ob is not None]
-        self._tris: dict[str, np.ndarray] = {}
+        self._tris: dict[str, tuple[int, np.ndarray]] = {}  # name -> (vertex count, triangles)
+        self._rigid: dict[str, np.ndarray] = {}  # name -> (3, n) float64 local vertices
+        self._bufs: dict[str, np.ndarray] = {}
+        self._all_tris: tuple[tuple, np.ndarray] | None = None
 
-    def _mesh_arrays(self, ob, depsgraph):
+    @staticmethod
+    def _is_rigid(ob) -> bool:
+        return ob.type == "MESH" and len(ob.modifiers) == 0 and ob.data.shape_keys is None
+
+    def _local_vertices(self, ob, me, n: int) -> np.ndarray:
+        """(3, n) float64 object-space vertices of the evaluated mesh ``me``."""
+        co = self._rigid.get(ob.name)
+        if co is not None and co.shape[1] == n:
+            return co
+        buf = self._bufs.get(ob.name)
+        if buf is None or len(buf) != 3 * n:
+            buf = self._bufs[ob.name] = np.empty(3 * n, np.float32)
+        pos = me.attributes.get("position")
+        if pos is not None and pos.data_type == "FLOAT_VECTOR":
+            pos.data.foreach_get("vector", buf)  # fast path: ~200x faster than vertices "co"
+        else:
+            me.vertices.foreach_get("co", buf)
+        co = buf.reshape(-1, 3).T.astype(float, order="C")
+        if self._is_rigid(ob):
+            self._rigid[ob.name] = co
+        return co
+
+    def _mesh_arrays(self, ob, depsgraph, cam_from_world: np.ndarray):
         ob_eval = ob.evaluated_get(depsgraph)
         owned = ob.type != "MESH"
         me = ob_eval.to_mesh() if owned else ob_eval.data
         try:
             n = len(me.vertices)
-            co = np.empty(n * 3, np.float32)
-            me.vertices.foreach_get("co", co)
-            tris = self._tris.get(ob.name)
-            if tris is None or (tris.size and tris.max() >= n):
+            co = self._local_vertices(ob, me, n)
+            cached = self._tris.get(ob.name)
+            if cached is None or cached[0] != n:
                 me.calc_loop_triangles()
                 tris = np.empty(len(me.loop_triangles) * 3, np.int32)
                 me.loop_triangles.foreach_get("vertices", tris)
-                tris = tris.reshape(-1, 3)
-                self._tris[ob.name] = tris
+                cached = self._tris[ob.name] = (n, tris.reshape(-1, 3))
         finally:
             if owned:
                 ob_eval.to_mesh_clear()
-        M = np.array(ob_eval.matrix_world)
-        return co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3], tris
+        C = cam_from_world @ np.array(ob_eval.matrix_world)  # object -> camera (mm)
+        return C[:3, :3] @ co + C[:3, 3:], cached[1]
 
     def camera_frame(self, depsgraph, R_cam, t_cam):
-        verts, tris, base = [], [], 0
+        """(V, 3) camera-frame vertices (mm; a view of contiguous (3, V) rows) and (F, 3) tris."""
+        cam_from_world = np.eye(4)
+        cam_from_world[:3, :3] = np.asarray(R_cam, float) / cv.M_PER_MM
+        cam_from_world[:3, 3] = t_cam
+        verts, tris = [], []
         for ob in self.objects:
-            v, t = self._mesh_arrays(ob, depsgraph)
+            v, t = self._mesh_arrays(ob, depsgraph, cam_from_world)
             verts.append(v)
-            tris.append(t + base)
-            base += len(v)
-        V = cv.world_m_to_camera(np.concatenate(verts), R_cam, t_cam)
-        return V, np.concatenate(tris)
+            tris.append(t)
+        key = tuple((v.shape[1], id(t)) for v, t in zip(verts, tris))
+        if self._all_tris is None or self._all_tris[0] != key:
+            bases = np.cumsum([0] + [v.shape[1] for v in verts[:-1]])
+            self._all_tris = (key, np.concatenate([t + b for t, b in zip(tris, bases)]))
+        return np.concatenate(verts, axis=1).T, self._all_tris[1]
 
 
 def visibility_raycast(scene, depsgraph, X_world_m: np.ndarray, cam_pos_m: np.ndarray,
@@ -400,13 +451,10 @@ def visibility_raycast(scene, depsgraph, X_world_m: np.ndarray, cam_pos_m: np.nd
 def _skin_world_landmarks_m(rig, depsgraph) -> np.ndarray:
     """Landmarks straight from the evaluated skin mesh and its matrix_world (self-check)."""
     ob = rig.skin.evaluated_get(depsgraph)
-    me = ob.to_mesh()
-    try:
-        buf = np.empty(len(me.vertices) * 3)
-        me.vertices.foreach_get("co", buf)
-    finally:
-        ob.to_mesh_clear()
-    co = buf.reshape(-1, 3)[np.asarray(rig.landmark_vertex_indices)]
+    me = ob.data  # the evaluated mesh (to_mesh() would copy it: ~10 ms)
+    buf = np.empty(len(me.vertices) * 3, np.float32)
+    me.attributes["position"].data.foreach_get("vector", buf)
+    co = buf.reshape(-1, 3)[np.asarray(rig.landmark_vertex_indices)].astype(float)
     M = np.array(ob.matrix_world)
     return co @ M[:3, :3].T + M[:3, 3]
 
