@@ -7,6 +7,14 @@ masks are point attributes too (``mask_lip``, ``mask_brow``, ``mask_nostril``,
 ``mask_blush``). Multi-scale noise and Voronoi give blotches, freckles and pores in the
 albedo itself (bump alone would vanish under flat light), so Lucas-Kanade has texture
 to lock onto everywhere on the face.
+
+Speed: the skin shader dominates the path tracer's cost. Most of the face lies outside
+the lips, brows and hair, where their noise layers are mixed in with factor 0 and change
+nothing, so the material holds two Principled BSDFs joined by a Mix Shader whose factor
+is exactly 0 or 1: a plain-skin BSDF (the same inputs the full graph yields where those
+masks are 0) and the full one, chosen by a conservative zone test. Cycles' SVM compiler
+skips the nodes only one branch uses, so the feature layers are evaluated only inside
+their zone; the rendered image is bit-identical to the single full graph.
 """
 
 from __future__ import annotations
@@ -205,14 +213,10 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     strands = _noise(nodes, links, hmap.outputs["Vector"], 1.2, 3.0, 0.7)
     hcol = _ramp(nodes, links, strands, [(0.3, (0.018, 0.012, 0.008, 1)), (0.7, (0.075, 0.048, 0.03, 1))])
     col = _mix(nodes, links, hairm, col, hcol)
-    lash = _attr(nodes, "mask_lash").outputs["Fac"]
-    col = _mix(nodes, links, lash, col, (0.02, 0.012, 0.01, 1.0))
-    nost = _attr(nodes, "mask_nostril").outputs["Fac"]
-    col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", nost, 0.8, clamp=True), col,
-               (0.12, 0.05, 0.04, 1.0))
+    col = _lash_nostril(nodes, links, col)
     links.new(col, bsdf.inputs["Base Color"])
     # roughness: lips glossier, brows matte
-    rough = _math(nodes, links, "ADD", 0.52, _math(nodes, links, "MULTIPLY", lipm, -0.05))
+    rough = _math(nodes, links, "ADD", SKIN_ROUGHNESS, _math(nodes, links, "MULTIPLY", lipm, -0.05))
     rough = _math(nodes, links, "ADD", rough, _math(nodes, links, "MULTIPLY", browm, 0.3))
     links.new(_math(nodes, links, "ADD", rough, _math(nodes, links, "MULTIPLY", hairm, 0.25)),
               bsdf.inputs["Roughness"])
@@ -226,8 +230,69 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     links.new(pores.outputs["Distance"], bump.inputs["Height"])
     links.new(bump.outputs["Normal"], bsdf.inputs["Normal"])
     if "Specular IOR Level" in bsdf.inputs:
-        bsdf.inputs["Specular IOR Level"].default_value = 0.35
+        bsdf.inputs["Specular IOR Level"].default_value = SKIN_SPECULAR
+
+    # the fast path outside the feature zones (see the module docstring): where the lip, brow
+    # and hair masks are all 0 the mixes above return their first input unchanged and the
+    # roughness sums to SKIN_ROUGHNESS, so this BSDF gets exactly the full graph's inputs
+    plain = nodes.new("ShaderNodeBsdfPrincipled")
+    plain.name = plain.label = "skin_plain"
+    links.new(_lash_nostril(nodes, links, skin_col), plain.inputs["Base Color"])
+    plain.inputs["Roughness"].default_value = SKIN_ROUGHNESS
+    links.new(bump.outputs["Normal"], plain.inputs["Normal"])
+    if "Specular IOR Level" in plain.inputs:
+        plain.inputs["Specular IOR Level"].default_value = SKIN_SPECULAR
+    brow_zone = (_brow_zone(nodes, links, rest_mask) if features
+                 else _nonzero(nodes, links, browm))
+    zone = _math(nodes, links, "MAXIMUM", _nonzero(nodes, links, lipm),
+                 _math(nodes, links, "MAXIMUM", _nonzero(nodes, links, hairm), brow_zone))
+    mixs = nodes.new("ShaderNodeMixShader")
+    mixs.name = mixs.label = "skin_zone"
+    links.new(zone, mixs.inputs[0])
+    links.new(plain.outputs["BSDF"], mixs.inputs[1])  # factor 0: plain skin
+    links.new(bsdf.outputs["BSDF"], mixs.inputs[2])  # factor 1: lips, brows, hair
+    out = next(n for n in nodes if n.type == "OUTPUT_MATERIAL")
+    links.new(mixs.outputs["Shader"], out.inputs["Surface"])
     return mat
+
+
+SKIN_ROUGHNESS = 0.52
+SKIN_SPECULAR = 0.35
+
+
+def _lash_nostril(nodes, links, col):
+    """The lash line and nostrils over ``col`` (cheap, everywhere on the skin)."""
+    lash = _attr(nodes, "mask_lash").outputs["Fac"]
+    col = _mix(nodes, links, lash, col, (0.02, 0.012, 0.01, 1.0))
+    nost = _attr(nodes, "mask_nostril").outputs["Fac"]
+    return _mix(nodes, links, _math(nodes, links, "MULTIPLY", nost, 0.8, clamp=True), col,
+                (0.12, 0.05, 0.04, 1.0))
+
+
+def _nonzero(nodes, links, value):
+    """1.0 where ``value`` != 0, else 0.0."""
+    return _math(nodes, links, "GREATER_THAN", _math(nodes, links, "ABSOLUTE", value), 0.0)
+
+
+def _brow_zone(nodes, links, rest):
+    """1.0 on a superset of where ``_brow_band`` can be non-zero, else 0.0 (no noise read).
+
+    The band is 0 unless ``half - dist > -0.1`` with ``half = half0 + 2.4 (wob - 0.5)`` and the
+    noise ``wob`` within [-0.02, 1.02], i.e. unless ``half0 - dist > -1.35``; this tests
+    ``> -3``. Likewise 9 < |x| < 52 and z > -2 are widened by 0.5 mm."""
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(rest, sep.inputs["Vector"])
+    ax = _math(nodes, links, "ABSOLUTE", sep.outputs["X"])
+    dx = _math(nodes, links, "SUBTRACT", ax, 30.0)
+    yc = _math(nodes, links, "SUBTRACT", 19.5, _math(nodes, links, "MULTIPLY",
+                                                      _math(nodes, links, "MULTIPLY", dx, dx), 0.0125))
+    dist = _math(nodes, links, "ABSOLUTE", _math(nodes, links, "SUBTRACT", sep.outputs["Y"], yc))
+    half0 = _math(nodes, links, "SUBTRACT", 4.5 + 0.065 * 12.0, _math(nodes, links, "MULTIPLY", ax, 0.065))
+    near = _math(nodes, links, "GREATER_THAN", _math(nodes, links, "SUBTRACT", half0, dist), -3.0)
+    lat = _math(nodes, links, "MULTIPLY", _math(nodes, links, "GREATER_THAN", ax, 8.5),
+                _math(nodes, links, "LESS_THAN", ax, 52.5))
+    front = _math(nodes, links, "GREATER_THAN", sep.outputs["Z"], -2.5)
+    return _math(nodes, links, "MULTIPLY", _math(nodes, links, "MULTIPLY", near, lat), front)
 
 
 def eye_material(name: str = "face_eye", iris_radius_m=0.0058, pupil_radius_m=0.0022,
