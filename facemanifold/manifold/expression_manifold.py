@@ -158,6 +158,39 @@ class Curve:
         coef[:, :-1] = np.stack([P0, M0, 3 * dP - 2 * M0 - M1, -2 * dP + M0 + M1], axis=2)
         coef[:, -1, 0] = self.X[:, -1]
         self._coef = coef.reshape(C * K, 4, D)
+        # The Gauss-Newton search of ``project`` needs, per segment, only the scalars
+        # e(t) = |X - f(t)|^2 (and e', e'') and |f'(t)|^2; with f = sum_i t^i A_i these are
+        # polynomials in t whose X-free part comes from the Gram matrix A_i . A_j:
+        # rows 0-2: the Gram part of e, e', e''; row 3: |h f'|^2 (coefficients of t^0..t^6)
+        G = np.einsum("nid,njd->nij", self._coef, self._coef)
+        q = np.zeros((C * K, 7))
+        q1 = np.zeros((C * K, 7))  # |dF/dt|^2 = sum_ij i j G_ij t^(i+j-2)
+        for i in range(4):
+            for j in range(4):
+                q[:, i + j] += G[:, i, j]
+                if i and j:
+                    q1[:, i + j - 2] += i * j * G[:, i, j]
+        S = np.zeros((C * K, 4, 7))
+        S[:, 0] = q
+        S[:, 1, :6] = q[:, 1:] * np.arange(1, 7)
+        S[:, 2, :5] = q[:, 2:] * (np.arange(2, 7) * np.arange(1, 6))
+        S[:, 3] = q1
+        self._poly = S
+        # the X part, -2 sum_i (A_i . X) t^i and its derivatives: b (4,) @ _dpoly (4, 28)
+        Dp = np.zeros((4, 4, 7))
+        for i in range(4):
+            Dp[i, 0, i] = -2.0
+            if i >= 1:
+                Dp[i, 1, i - 1] = -2.0 * i
+            if i >= 2:
+                Dp[i, 2, i - 2] = -2.0 * i * (i - 1)
+        self._dpoly = Dp.reshape(4, 28)
+        self._pow = np.arange(7)
+        self._L0, self._L1 = self.L[None, :, 0], self.L[None, :, -1]
+        self._step1 = self.step[None]
+        self._umax, self._kmax = K - 1.0, K - 2
+        h = self.step
+        self._vscale = np.stack([np.ones(C), -0.5 / h, 0.5 / h**2, 1.0 / h**2], axis=-1)[None]
 
     @property
     def n_manifolds(self) -> int:
@@ -194,9 +227,23 @@ class Curve:
 
     def nearest_node(self, X: np.ndarray) -> np.ndarray:
         """L of the table node nearest to each X (m, D) on each manifold, (m, C)."""
-        d2 = self._sq[None] - 2.0 * np.einsum("md,ckd->mck", X, self.X)
+        C, K = self.L.shape
+        d2 = self._sq[None] - 2.0 * (X @ self._Xf.T).reshape(len(X), C, K)
         k0 = np.argmin(d2, axis=2)
-        return self.L[np.arange(self.L.shape[0])[None], k0]
+        return self.L[np.arange(C)[None], k0]
+
+    def _scalars(self, X: np.ndarray, xx: np.ndarray, L: np.ndarray) -> np.ndarray:
+        """(m, C, 4) at L (m, C): e = |X - f|^2, de/dt, d2e/dt2 and |dF/dt|^2 on the
+        segment holding L (t in [0, 1], F(t) = f(L)); ``xx`` (m, 1) = |X|^2."""
+        # division, as ``_locate``: a node's L lands in the same segment (f'' jumps there)
+        u = np.minimum(np.maximum((L - self._L0) / self._step1, 0.0), self._umax)
+        k = np.minimum(u.astype(int), self._kmax)
+        idx = self._base + k
+        b = (self._coef[idx] @ X[:, None, :, None])[..., 0]  # (m, C, 4): A_i . X
+        co = self._poly[idx] + (b @ self._dpoly).reshape(*L.shape, 4, 7)
+        v = (co @ ((u - k)[..., None] ** self._pow)[..., None])[..., 0]
+        v[..., 0] += xx
+        return v
 
     def project(self, X: np.ndarray, *, tol: float = 1e-4, max_iter: int = 20
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -207,38 +254,36 @@ class Curve:
         Algorithm 2 with X^k kept on the curve) is divided by the local curvature term
         ``|f'|^2 - f''^T (X - f)`` when that is safely positive (a Newton step; a few
         iterations instead of tens); a step that would increase ``|X - X^k|`` is halved.
-        Stops when every step is below ``tol`` times the node spacing.
+        Stops when every step is below ``tol`` times the node spacing. The iteration runs
+        on the scalars |X - f|^2 and its derivatives as polynomials in the segment's t
+        (precomputed Gram part), X_hat = f(L) is formed once at the end.
         """
         X = np.asarray(X, dtype=float)
         if len(X) > self.chunk:  # small blocks stay in cache: ~3x faster per frame
             parts = [self.project(X[i:i + self.chunk], tol=tol, max_iter=max_iter)
                      for i in range(0, len(X), self.chunk)]
             return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-        lo, hi = self.L[None, :, 0], self.L[None, :, -1]
+        lo, hi = self._L0, self._L1
         L = self.nearest_node(X)
-        F, d1, d2 = self._hermite(L, 1)
-        R = X[:, None] - F
-        err = np.einsum("mcd,mcd->mc", R, R)
+        xx = np.einsum("md,md->m", X, X)[:, None]
+        # in L: g = f'.(X - f) = -e'/(2h), |f'|^2 = |dF/dt|^2/h^2, |f'|^2 - f''.(X - f) = e''/(2h^2)
+        v = self._scalars(X, xx, L)
         a = np.ones(L.shape)
         thr = tol * self.step[None]
         for _ in range(max_iter):
-            g = np.einsum("mcd,mcd->mc", d1, R)
-            n2 = np.einsum("mcd,mcd->mc", d1, d1)
-            hess = n2 - np.einsum("mcd,mcd->mc", d2, R)
-            step = a * np.where(hess > 0.2 * n2, g / np.where(hess > 0, hess, 1.0), g / n2)
-            L_try = np.clip(L + step, lo, hi)
-            if np.all(np.abs(L_try - L) < thr):
+            w = v * self._vscale  # (e, g, hess, n2)
+            g, hess, n2 = w[..., 1], w[..., 2], w[..., 3]
+            # the Newton step where the curvature term is safely positive, else Gauss-Newton
+            step = a * (g / np.where(hess > 0.2 * n2, hess, n2))
+            L_try = np.minimum(np.maximum(L + step, lo), hi)
+            if (np.abs(L_try - L) < thr).all():
                 break
-            F_t, d1_t, d2_t = self._hermite(L_try, 1)
-            R_t = X[:, None] - F_t
-            err_t = np.einsum("mcd,mcd->mc", R_t, R_t)
-            ok = err_t <= err * (1.0 + 1e-12) + 1e-300
-            okd = ok[..., None]
+            v_t = self._scalars(X, xx, L_try)
+            ok = v_t[..., 0] <= v[..., 0] * (1.0 + 1e-12) + 1e-300
             L = np.where(ok, L_try, L)
-            F, d1, d2 = np.where(okd, F_t, F), np.where(okd, d1_t, d1), np.where(okd, d2_t, d2)
-            R, err = np.where(okd, R_t, R), np.where(ok, err_t, err)
+            v = np.where(ok[..., None], v_t, v)
             a = np.where(ok, 1.0, a * 0.5)
-        return L, F
+        return L, self._hermite(L)
 
 
 class ExpressionManifold:

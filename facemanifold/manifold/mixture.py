@@ -117,6 +117,45 @@ class ManifoldMixture:
         return _logsumexp(np.log(self.weights_)[None] + logx + logl, 1)
 
 
+class StackedMixture:
+    """Eq. 8 for C manifolds at once, with the padded tables built once (and the
+    noise-dependent terms kept for the last ``noise_var``): what the per-frame inference
+    calls; :func:`stacked_log_likelihood` is the one-shot form."""
+
+    def __init__(self, mixtures: list[ManifoldMixture]) -> None:
+        for mx in mixtures:
+            mx._check()
+        C, D = len(mixtures), mixtures[0].var_.shape[1]
+        M = max(len(mx.weights_) for mx in mixtures)
+        logw = np.full((C, M), -np.inf)
+        mu, sd, var = np.zeros((C, M)), np.ones((C, M)), np.ones((C, M, D))
+        for c, mx in enumerate(mixtures):
+            k = len(mx.weights_)
+            logw[c, :k], mu[c, :k], sd[c, :k], var[c, :k] = (np.log(mx.weights_), mx.mu_,
+                                                             mx.sd_, mx.var_)
+        self.logw, self.mu, self.sd, self.var = logw[None], mu[None], sd[None], var
+        self.D = D
+        self._logsd = np.log(sd)[None]
+        self._noise: float | None = None
+
+    def _noise_terms(self, noise_var: float) -> tuple[np.ndarray, np.ndarray]:
+        if self._noise != noise_var:
+            var = self.var + noise_var
+            self._ivar, self._half_logdet = 1.0 / var, 0.5 * np.log(var).sum(-1)[None]
+            self._noise = noise_var
+        return self._ivar, self._half_logdet
+
+    def log_likelihood(self, X: np.ndarray, L: np.ndarray, f_L: np.ndarray,
+                       noise_var: float = 0.0) -> np.ndarray:
+        """X (m, D), L (m, C), f_L (m, C, D) -> log P(X, L | c) (m, C)."""
+        ivar, half_logdet = self._noise_terms(float(noise_var))
+        R2 = (np.asarray(X)[:, None] - f_L) ** 2  # (m, C, D)
+        logx = -0.5 * np.einsum("mcd,cjd->mcj", R2, ivar) - half_logdet - 0.5 * self.D * _LOG2PI
+        logl = -0.5 * ((np.asarray(L)[..., None] - self.mu) / self.sd) ** 2 - self._logsd \
+            - 0.5 * _LOG2PI
+        return _logsumexp(self.logw + logx + logl, 2)
+
+
 def stacked_log_likelihood(mixtures: list[ManifoldMixture], X: np.ndarray, L: np.ndarray,
                            f_L: np.ndarray, noise_var: float = 0.0) -> np.ndarray:
     """Eq. 8 for C manifolds at once: X (m, D), L (m, C), f_L (m, C, D) -> (m, C).
@@ -124,20 +163,7 @@ def stacked_log_likelihood(mixtures: list[ManifoldMixture], X: np.ndarray, L: np
     Same values as ``mixtures[c].log_likelihood`` column by column; components are
     padded to the largest M with zero weight.
     """
-    C, D = len(mixtures), f_L.shape[-1]
-    M = max(len(mx.weights_) for mx in mixtures)
-    logw = np.full((C, M), -np.inf)
-    mu, sd, var = np.zeros((C, M)), np.ones((C, M)), np.ones((C, M, D))
-    for c, mx in enumerate(mixtures):
-        k = len(mx.weights_)
-        logw[c, :k], mu[c, :k], sd[c, :k], var[c, :k] = np.log(mx.weights_), mx.mu_, mx.sd_, mx.var_
-    var = var + float(noise_var)
-    R2 = (np.asarray(X)[:, None] - f_L) ** 2  # (m, C, D)
-    logx = -0.5 * np.einsum("mcd,cjd->mcj", R2, 1.0 / var) \
-        - 0.5 * np.log(var).sum(-1)[None] - 0.5 * D * _LOG2PI
-    logl = -0.5 * ((np.asarray(L)[..., None] - mu[None]) / sd[None]) ** 2 - np.log(sd)[None] \
-        - 0.5 * _LOG2PI
-    return _logsumexp(logw[None] + logx + logl, 2)
+    return StackedMixture(mixtures).log_likelihood(X, L, f_L, noise_var)
 
 
 def posterior(log_lik: np.ndarray, prior: np.ndarray | None = None) -> np.ndarray:

@@ -53,9 +53,9 @@ from facemanifold.manifold.additive import AdditiveResult, backfit
 from facemanifold.manifold.expression_manifold import Curve, ExpressionManifold
 from facemanifold.manifold.mixture import (
     ManifoldMixture,
+    StackedMixture,
     posterior,
     posterior_mean,
-    stacked_log_likelihood,
 )
 
 FORMAT = "facemanifold.expression_model"
@@ -253,17 +253,29 @@ class ExpressionModel:
         return np.vstack([np.zeros((1, SHAPE_DIM)), *rows])
 
     # ------------------------------------------------------------------ inference
+    def _stacked_mixture(self) -> StackedMixture:
+        """The eq. 8 tables of all manifolds, rebuilt whenever ``mixtures_`` changes."""
+        mixes = [self.mixtures_[e] for e in EXPRESSIONS]
+        key = tuple(id(a) for mx in mixes for a in (mx, mx.weights_, mx.mu_, mx.sd_, mx.var_))
+        if getattr(self, "_mix_key", None) != key:
+            self._mix_stack, self._mix_key = StackedMixture(mixes), key
+        return self._mix_stack
+
+    def _infer(self, X: np.ndarray, noise_mm: float | None):
+        """Eq. 8, 9, 11 on checked X (m, 126): (X_hat, posterior, L, X_per, log_lik)."""
+        self._check_fitted()
+        noise = self.noise_mm if noise_mm is None else float(noise_mm)
+        L, X_per = self.curve_.project(X)  # Algorithm 2 on all 8 manifolds
+        ll = self._stacked_mixture().log_likelihood(X, L, X_per, noise**2)
+        post = posterior(ll)
+        return posterior_mean(post, X_per), post, L, X_per, ll
+
     def infer_batch(self, X_tilde: np.ndarray, *, noise_mm: float | None = None
                     ) -> BatchInference:
         """Eq. 8, 9, 11 for m frames: X_tilde (m, 126) -> :class:`BatchInference`."""
         self._check_fitted()
         X = np.atleast_2d(_check_deformations(X_tilde, "X_tilde"))
-        noise = self.noise_mm if noise_mm is None else float(noise_mm)
-        L, X_per = self.curve_.project(X)  # Algorithm 2 on all 8 manifolds
-        ll = stacked_log_likelihood([self.mixtures_[e] for e in EXPRESSIONS], X, L, X_per,
-                                    noise**2)
-        post = posterior(ll)
-        X_hat = posterior_mean(post, X_per)
+        X_hat, post, L, X_per, ll = self._infer(X, noise_mm)
         best = np.argmax(post, axis=1)
         return BatchInference(X_hat=X_hat, posterior=post, L=L, L_scaled=L / self.L_max_[None],
                               X_per_expression=X_per, log_likelihood=ll,
@@ -274,7 +286,9 @@ class ExpressionModel:
         X = _check_deformations(X_tilde, "X_tilde")
         if X.ndim != 1:
             raise InputError(f"X_tilde: infer takes one frame (126,), got {X.shape}; use infer_batch")
-        return self.infer_batch(X[None], noise_mm=noise_mm)[0]
+        X_hat, post, L, X_per, ll = self._infer(X[None], noise_mm)
+        return Inference(X_hat[0], post[0], L[0], L[0] / self.L_max_, X_per[0], ll[0],
+                         EXPRESSIONS[int(np.argmax(post[0]))])
 
     def project(self, X: np.ndarray, *, noise_mm: float | None = None) -> np.ndarray:
         """Eq. 11 estimate, the baselines' interface: (m, 126) or (126,) -> same shape."""
