@@ -128,8 +128,9 @@ _TANGENT_TOL = 1e-6  # |v_n| / l below this: the receiver lies in the voter's ta
 _GRAM_JITTER = 1e-11  # keeps the Cholesky of a rank-deficient Gram matrix defined
 _BALL_CHUNK = 256
 _BRUTE_FORCE_MAX = 4000  # samples up to which queries find voters by brute force
+_GEMM_SERIAL_MAX = 65536 * 4  # m n k below which OpenBLAS runs a dgemm on one thread
 _DENSE_MAX_DIM = 24  # fast solver: form and decompose the D x D tensor up to this D
-_FAST_TOL = 1e-4  # fast solver: block residual / eigen-gap at convergence
+_FAST_TOL = 3e-4  # fast solver: block residual / eigen-gap at convergence
 _FAST_MAX_ITER = 6  # fast solver: subspace iterations before the exact fallback
 _SIN_45 = math.sqrt(0.5)  # curved votes for theta <= 45 degrees
 _SOLVERS = ("fast", "exact")
@@ -285,6 +286,7 @@ class TensorVoting:
         self._sq_norms = np.einsum("nd,nd->n", X, X) if n <= _BRUTE_FORCE_MAX else None
         self._max_voters = max_voters
         self._inv_sigma2 = 1.0 / sigma**2
+        self._neg_inv_sigma2 = -self._inv_sigma2
 
         # Oriented pass: every sample receives the votes of its max_voters nearest
         # (itself included, a zero-distance vote equal to its own ball-pass tensor).
@@ -381,30 +383,32 @@ class TensorVoting:
         n_vec = self.max_dim_ if dim is None else self._check_dim(dim)
         q = self.max_dim_ + 1 if dim is None else n_vec + 1
         fast = solver == "fast" and n_vec == 1 and dim is not None
-        m = Y.shape[0]
+        m, n_dim = Y.shape
         eigenvalues = np.empty((m, q))
-        vectors = np.empty((m, self.X_.shape[1], n_vec))
-        n_voters = np.empty(m, dtype=int)
-        nearest = np.empty(m, dtype=int)
-        for i in range(m):
-            vid, nearest[i] = self._search(Y[i])
-            n_voters[i] = vid.size
-            if vid.size == 0:
+        vectors = np.empty((m, n_dim, n_vec))
+        n_voters = [0] * m
+        nearest = [0] * m
+        for i, y in enumerate(Y):
+            vid, near = self._search(y)
+            nearest[i] = near
+            n_voters[i] = size = vid.size
+            if size == 0:
                 eigenvalues[i] = 0.0
-                vectors[i] = self._sample_tangents[nearest[i], :, :n_vec]
+                vectors[i] = self._sample_tangents[near, :, :n_vec]
                 continue
-            result = self._receive_fast(Y[i], vid, nearest[i], q, n_vec) if fast else None
+            result = self._receive_fast(y, vid, near, q, n_vec) if fast else None
             if result is None:
-                result = self._receive(Y[i], vid, q, n_vec)
+                result = self._receive(y, vid, q, n_vec)
             eigenvalues[i], vectors[i] = result
+        n_voters = np.array(n_voters)
         if dim is None:
             dims = _dimension_from_eigenvalues(eigenvalues)
             empty = n_voters == 0
-            dims[empty] = self.dimensions_[nearest[empty]]
+            dims[empty] = self.dimensions_[np.array(nearest)[empty]]
             vectors = vectors[:, :, : int(dims.max())]
             saliency = _gap(eigenvalues, dims)
         else:
-            dims = np.full(m, n_vec, dtype=int)
+            dims = np.full(m, n_vec)
             saliency = eigenvalues[:, n_vec] - eigenvalues[:, n_vec - 1]
         return TensorVotingQuery(
             tangents=vectors,
@@ -429,15 +433,21 @@ class TensorVoting:
             nearest = int(idx[0]) if dist[0] <= upper else int(self._tree.query(y)[1])
             return idx[dist <= upper], nearest
         # Brute force beats a KD-tree in high dimension for a few thousand samples.
-        # einsum, not BLAS: a multi-threaded BLAS gemv here (n D above OpenBLAS's
-        # threading threshold) costs milliseconds of thread wake-ups on busy cores.
-        d2 = self._sq_norms - 2.0 * np.einsum("nd,d->n", self.X_, y)
-        d2 += y @ y
+        # Not numpy's BLAS: a multi-threaded gemv here (n D above OpenBLAS's threading
+        # threshold) costs milliseconds of thread wake-ups on busy cores. scipy's dgemm
+        # with one column stays single-threaded up to n D = _GEMM_SERIAL_MAX.
+        blas = _blas() if self._sq_norms.size * y.size <= _GEMM_SERIAL_MAX else None
+        if blas is None:
+            d2 = self._sq_norms - 2.0 * np.einsum("nd,d->n", self.X_, y)
+        else:
+            d2 = blas.dgemm(-2.0, self.X_.T, y[:, None], trans_a=1).ravel()
+            d2 += self._sq_norms
+        upper2 = upper * upper - float(y @ y)
         if k < d2.size:
             near = np.argpartition(d2, k - 1)[:k]
-            d2 = d2[near]
-            return near[d2 <= upper * upper], int(near[d2.argmin()])
-        return np.flatnonzero(d2 <= upper * upper), int(d2.argmin())
+            d2 = d2.take(near)
+            return near[d2 <= upper2], int(near[d2.argmin()])
+        return np.flatnonzero(d2 <= upper2), int(d2.argmin())
 
     def _check_params(self, n_dim: int) -> None:
         if self.sigma is not None:
@@ -546,8 +556,9 @@ class TensorVoting:
         self._voter_rows = rows
         # Fast-solver views: 1-D tangent rows and the two component weights.
         self._tan1 = np.ascontiguousarray(top[:, :, 0])
-        self._g = np.ascontiguousarray(self._voter_weights[:, :2])
+        self._gT = np.ascontiguousarray(self._voter_weights[:, :2].T)
         self._all_dim1 = bool((ball_dims == 1).all())
+        self._not_dim1 = frozenset(np.flatnonzero(ball_dims != 1).tolist())
         self._kappa_coef = 4.0 * sigma**2 * self.curvature_penalty
 
     def _receive(self, y, vid, q, n_vec):
@@ -631,78 +642,129 @@ class TensorVoting:
         rows[:, 0] = offsets / safe_length[:, None]
         return rows.reshape(m * width, rows.shape[2]), blocks, a
 
+    def _blocks_dim1(self, y, vid):
+        """Per-voter 2 x 2 vote blocks for voters that are all 1-D (eq. 3, ``t = 0, 1``).
+
+        The vote of voter ``j`` is ``a_j I - [nhat_j, e_j] B_j [nhat_j, e_j]^T``,
+        ``nhat_j`` the unit normal part of the offset ``v_j = y - x_j`` (taken as 0
+        where the receiver lies on the voter's tangent line), ``e_j`` its tangent and
+        ``B_j = w0 vhat vhat^T + w1 I - DF c c^T`` positive semi-definite. Returns
+        ``buf`` (m, 2, D) holding ``[v_j, e_j]``, ``a = sum_j a_j``, ``p_j = e_j . v_j``,
+        ``inv_vn = 1 / |v_n|`` (0 on the tangent line; ``nhat = (v - p e) inv_vn``),
+        ``bd`` (2, m) = ``[B00, B11]`` and ``b01`` (m,).
+        """
+        m = vid.size
+        buf = self._xe.take(vid, axis=0)  # (m, 2, D): [x_j, e_j] -> [v_j, e_j]
+        V = buf[:, 0]
+        np.subtract(y, V, out=V)
+        lp = np.matmul(buf, V[:, :, None])  # (m, 2, 1): [l^2, p]
+        l2 = lp[:, 0, 0]
+        p = lp[:, 1, 0]
+        inv_l = np.sqrt(l2)
+        np.maximum(inv_l, 1e-150, out=inv_l)  # l = 0: p = cp = s = 0, v = 0 rows
+        np.divide(1.0, inv_l, out=inv_l)
+        cp = p * inv_l  # signed cos(theta)
+        su = np.empty((2, m))  # [sin^2, cos^2](theta) of the 1-D component
+        u = su[1]
+        s2 = su[0]
+        np.multiply(cp, cp, out=u)
+        np.subtract(1.0, u, out=s2)
+        np.maximum(s2, 0.0, out=s2)
+        s = np.sqrt(s2)
+        oriented = s > _TANGENT_TOL
+        inv_vn = np.divide(inv_l, s, where=oriented, out=np.zeros(m))
+        # Exponents [-l^2/sigma^2, -l^2/sigma^2 (ratio^2 - 1) - c' s^2/l^2] of the flat
+        # decay and of DF / flat decay, ratio = theta / sin(theta) (module docstring).
+        ex = np.empty((2, m))
+        t = np.multiply(l2, self._neg_inv_sigma2, out=ex[0])
+        ratio = np.arcsin(s)
+        ratio /= np.maximum(s, _TANGENT_TOL)
+        ratio *= ratio
+        ratio -= 1.0
+        ratio *= t
+        kappa = s * inv_l
+        kappa *= kappa
+        kappa *= self._kappa_coef
+        np.subtract(ratio, kappa, out=ex[1])
+        np.exp(ex, out=ex)
+        w = self._gT.take(vid, axis=1)
+        w *= ex[0]  # (2, m): [w0, w1], the flat decay of components 0, 1
+        a = float(w.sum())
+        w0 = w[0]
+        w1 = w[1]
+        df = ex[1]
+        df *= w1
+        df *= oriented & (s <= _SIN_45)
+        # B = w1 I + w0 [s^2, s cp; s cp, cp^2] - DF [C^2, -C S; -C S, S^2], C = cos(2 theta),
+        # S = sin(2 theta) sign(p) = 2 s cp (c = C nhat - S e in the [nhat, e] basis).
+        C = 2.0 * u
+        C -= 1.0  # -1 at l = 0, which drops w0 from B11
+        S = s * cp
+        S *= 2.0
+        cs = np.empty((2, m))
+        np.multiply(C, C, out=cs[0])
+        np.multiply(S, S, out=cs[1])
+        cs *= df
+        bd = su * w0
+        bd += w1
+        bd -= cs  # [B00, B11]
+        b01 = df * C
+        b01 += 0.5 * w0
+        b01 *= S
+        return buf, a, p, inv_vn, bd, b01
+
     def _votes_dim1(self, y, vid):
         """``_votes`` for voters that are all 1-D, factored as ``T = a I - F^T F``.
 
-        Per voter ``j`` the vote is ``a_j I - [nhat_j, e_j] B_j [nhat_j, e_j]^T``
-        with ``nhat_j`` the unit normal part of the offset (taken as 0 where the
-        receiver lies on the voter's tangent line), ``e_j`` its tangent and ``B_j``
-        the positive semi-definite 2 x 2 block ``w0 vhat vhat^T + w1 I - DF c c^T``
-        in that orthonormal basis; ``F`` (2m, D) stacks ``([nhat_j, e_j] L_j)^T``,
-        ``B_j = L_j L_j^T`` (``nhat_j`` enters through ``v_j`` and ``e_j``: the rows of
-        ``F`` are mixed from the gathered ``[v_j, e_j]`` in one batched product).
-        Same votes as ``_votes``, in fewer operations.
-
-        Returns ``F``, ``a`` and ``sum_j B_j[0, 0] nhat_j`` (a start vector for the
-        second eigenvector: the normals the votes share).
+        ``F`` (2m, D) stacks ``([nhat_j, e_j] L_j)^T`` with ``B_j = L_j L_j^T``
+        (Cholesky; blocks from `_blocks_dim1`), its rows mixed from the gathered
+        ``[v_j, e_j]`` in one batched product. Same votes as ``_votes``.
+        Returns ``F`` and ``a``.
         """
+        buf, a, p, inv_vn, bd, b01 = self._blocks_dim1(y, vid)
         m = vid.size
-        buf = self._xe.take(vid, axis=0)  # (m, 2, D): [x_j, e_j]
-        V = buf[:, 0]
-        E = buf[:, 1]
-        np.subtract(y, V, out=V)
-        # l2, p and s as in `_votes` (same operations: the same rounding where the
-        # receiver is within rounding of the voter's tangent line, s ~ _TANGENT_TOL).
-        l2 = np.einsum("md,md->m", V, V)
-        p = np.matmul(E[:, None, :], V[:, :, None]).ravel()
-        length = np.maximum(np.sqrt(l2), 1e-150)  # l = 0: p = cp = s = 0, v = 0 rows
-        inv_l = 1.0 / length
-        s = l2 - p * p
-        np.maximum(s, 0.0, out=s)
-        np.sqrt(s, out=s)
-        s /= length  # sin(theta) of the 1-D component (<= 1: sqrt and / are monotone)
-        s2 = s * s
-        cp = p * inv_l  # signed cos(theta)
-        neg_l2 = l2 * -self._inv_sigma2
-        w = self._g.take(vid, axis=0)
-        w *= np.exp(neg_l2)[:, None]  # (m, 2): [w0, w1]
-        a = float(w.sum())
-        w0, w1 = w.T
-        oriented = s > _TANGENT_TOL
-        inv_vn = np.divide(inv_l, s, where=oriented, out=np.zeros(m))  # nhat = (v - p e) inv_vn
-        # B = w1 I + w0/2 [1 - C, S; S, 1 + C] - DF/2 [1 + C4, -S4; -S4, 1 - C4] with
-        # C = cos(2 theta), S = sin(2 theta) sign(p), C4, S4 those of 4 theta.
-        cos2 = 2.0 * cp * cp - 1.0  # = 1 - 2 s^2; -1 at l = 0, which drops w0
-        sin2 = 2.0 * s * cp
-        h0 = 0.5 * w0
-        base = w1 + h0
-        diff = h0 * cos2
-        b01 = h0 * sin2
-        curved = oriented & (s <= _SIN_45)
-        # DF = g1 exp(-(theta/s)^2 l^2/sigma^2 - c' s^2/l^2) = w1 exp(-l^2/sigma^2 (ratio^2 - 1) ...)
-        ratio = np.arcsin(s) / np.maximum(s, _TANGENT_TOL)
-        ratio *= ratio
-        ratio -= 1.0
-        ratio *= neg_l2
-        ratio -= self._kappa_coef * s2 * (inv_l * inv_l)
-        half_df = np.exp(ratio)
-        half_df *= 0.5 * w1 * curved
-        base -= half_df
-        diff += half_df * (2.0 * cos2 * cos2 - 1.0)
-        b01 += (2.0 * half_df) * (cos2 * sin2)
-        b00 = base - diff
-        b11 = base + diff
-        # F_j = L_j^T [nhat; e] = [[l00 inv_vn, -l00 inv_vn p], [l10 inv_vn, l11 - l10 inv_vn p]] [v; e]
-        # with B_j = L_j L_j^T, L_j lower triangular.
-        c_v = b00 * inv_vn
-        start = c_v @ V - (c_v * p) @ E  # sum_j b00_j nhat_j
-        l00 = np.sqrt(np.maximum(b00, 0.0))
+        b00, b11 = bd
+        # F_j = L_j^T [nhat; e] = [[l00 inv_vn, l10 - l00 inv_vn p], [0, l11]] [v; e]
+        l00 = np.maximum(b00, 0.0)
+        np.sqrt(l00, out=l00)
         l10 = np.divide(b01, l00, where=l00 > 0, out=np.zeros(m))
-        l11 = np.sqrt(np.maximum(b11 - l10 * l10, 0.0))
-        alpha = l00 * inv_vn
-        mix = np.stack((alpha, l10 - alpha * p, np.zeros(m), l11), axis=1)
-        F = np.matmul(mix.reshape(m, 2, 2), buf)
-        return F.reshape(2 * m, y.size), a, start
+        b11 -= l10 * l10
+        np.maximum(b11, 0.0, out=b11)
+        mix = np.empty((m, 2, 2))
+        np.multiply(l00, inv_vn, out=mix[:, 0, 0])
+        np.multiply(mix[:, 0, 0], p, out=mix[:, 0, 1])
+        np.subtract(l10, mix[:, 0, 1], out=mix[:, 0, 1])
+        mix[:, 1, 0] = 0.0
+        np.sqrt(b11, out=mix[:, 1, 1])
+        F = np.matmul(mix, buf)
+        return F.reshape(2 * m, y.size), a
+
+    def _kernel_dim1(self, y, vid):
+        """The tensor ``T = a I - W`` of 1-D voters as ``W = R^T K R`` (fast solver).
+
+        ``R`` (2m, D) holds the rows ``[v_j, e_j]`` and ``K`` (2m, 2m) is
+        block-diagonal with the 2 x 2 blocks ``A_j B_j A_j^T`` in that
+        (non-orthonormal) basis, ``[nhat, e] = [v, e] A_j``. Returns ``R``, ``K``,
+        ``a`` and the coefficients (2m,) on ``R`` of ``sum_j B00_j nhat_j`` (the
+        votes' shared normal, a start vector).
+        """
+        buf, a, p, inv_vn, bd, b01 = self._blocks_dim1(y, vid)
+        m = vid.size
+        Kbig = np.zeros((2 * m, 2 * m))
+        K = np.einsum("jajb->jab", Kbig.reshape(m, 2, m, 2))  # writable view: the blocks
+        start = np.empty((m, 2))
+        c = np.multiply(bd[0], inv_vn, out=start[:, 0])  # B00 inv_vn
+        pc = np.multiply(p, c, out=start[:, 1])
+        np.multiply(c, inv_vn, out=K[:, 0, 0])
+        d = b01 - pc
+        np.multiply(d, inv_vn, out=K[:, 0, 1])
+        K[:, 1, 0] = K[:, 0, 1]
+        d += b01
+        d *= p
+        d *= inv_vn
+        np.subtract(bd[1], d, out=K[:, 1, 1])
+        np.negative(pc, out=pc)
+        return buf.reshape(2 * m, y.size), Kbig, a, start.reshape(2 * m)
 
     def _receive_factored(self, y, vid, q, n_vec):
         """Exact ``_receive`` for 1-D voters from ``T = a I - F^T F`` (`_votes_dim1`).
@@ -711,7 +773,7 @@ class TensorVoting:
         ``F F^T``, eigenvectors ``F^T z / sqrt(mu)``; the other ``D - r`` eigenvalues
         of ``T`` are ``a``. None when ``r >= D`` or a wanted eigenvalue is ~0.
         """
-        F, a, _ = self._votes_dim1(y, vid)
+        F, a = self._votes_dim1(y, vid)
         r, n_dim = F.shape
         if r >= n_dim or q > r:
             return None
@@ -737,33 +799,37 @@ class TensorVoting:
     def _receive_fast(self, y, vid, nearest, q, n_vec):
         """``_receive`` for ``dim = 1`` (``q = 2``) by the fast solver.
 
-        Subspace iteration on the two largest eigenpairs of ``W = F^T F`` started
-        from the nearest sample's tangent and the votes' shared normal; for
+        Subspace iteration on the two largest eigenpairs of ``W`` (``T = a I - W``)
+        started from the nearest sample's tangent and the votes' shared normal; for
         ``D <= _DENSE_MAX_DIM`` the ``D x D`` tensor is decomposed instead. None
         when the iteration does not converge (the caller then solves exactly).
         """
-        if self._all_dim1 or (self._voter_dims[vid] == 1).all():
-            F, a, second = self._votes_dim1(y, vid)
+        if self._all_dim1 or self._not_dim1.isdisjoint(vid.tolist()):
+            R, K, a, coef = self._kernel_dim1(y, vid)
+            blas = _blas()
+            second = coef @ R if blas is None else blas.dgemv(1.0, R.T, coef)
         else:
             U, blocks, a = self._votes(y, vid)
             lam, vec = np.linalg.eigh(-blocks)  # -S = F^T F per voter
             roots = np.sqrt(np.maximum(lam, 0.0))
             m, width, _ = blocks.shape
-            F = np.matmul((vec * roots[:, None, :]).transpose(0, 2, 1), U.reshape(m, width, -1))
-            F = F.reshape(m * width, -1)
+            R = np.matmul((vec * roots[:, None, :]).transpose(0, 2, 1), U.reshape(m, width, -1))
+            R = R.reshape(m * width, -1)
+            K = None  # W = R^T R
             second = -blocks[:, 0, 0] @ U[::width]  # weighted unit offsets
-        n_dim = F.shape[1]
+        n_dim = R.shape[1]
         if n_dim <= _DENSE_MAX_DIM:
-            w, vecs = np.linalg.eigh(F.T @ F)
+            KR = R if K is None else K @ R
+            w, vecs = np.linalg.eigh(R.T @ KR)
             values = a - w[::-1][:q]
             if q > n_dim:
                 values = np.concatenate([values, np.full(q - n_dim, values[-1])])
             return values, vecs[:, ::-1][:, :n_vec]
-        result = _top_two(F, self._sample_tangents[nearest, :, 0], second)
+        result = _top_two(R, K, self._sample_tangents[nearest, :, 0], second)
         if result is None:
             return None
-        mu, vectors = result
-        return a - mu, vectors
+        mu1, mu2, vector = result
+        return (a - mu1, a - mu2), vector[:, None]
 
 
 def _low_rank_eigen(U, blocks, a, q, n_vec):
@@ -826,24 +892,48 @@ def _lapack():
     return lapack
 
 
-def _top_two(F, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
-    """The two largest eigenpairs of ``W = F^T F`` by subspace iteration (the dim=1 case).
+def _top_two(R, K, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
+    """The two largest eigenpairs of ``W = R^T K R`` by subspace iteration (dim = 1).
 
-    Starts from ``W [first, second]`` (the first step needs no orthonormal start);
-    all 2 x 2 algebra runs on Python floats. Stops when the block residual
-    ``|W Q - Q H|_F`` is at most ``tol`` times the eigen-gap ``mu_1 - mu_2``, which
-    bounds the tangent's angle to the exact eigenvector by about ``tol`` radians
-    and the gap's relative error by about ``tol**2``. Returns ``mu`` (2,) descending
-    and the leading Ritz vector (D, 1), or None when not converged.
+    ``R`` (r, D) C-ordered rows, ``K`` (r, r) symmetric (None: ``W = R^T R``),
+    ``first``/``second`` (D,) the start vectors.
+    Every step applies ``W`` through ``R`` (two ``r x D x 2`` products, never a Gram
+    or ``D x D`` matrix); the 2 x 2 algebra runs on Python floats. Stops when the
+    block residual ``|W Q - Q H|_F`` is at most ``tol`` times the eigen-gap
+    ``mu_1 - mu_2``, which bounds the tangent's angle to the exact eigenvector by
+    about ``tol`` radians and the gap's relative error by about ``tol**2``.
+    Returns ``mu_1``, ``mu_2`` (floats, descending) and the leading Ritz vector
+    (D,), or None when not converged.
     """
-    n_dim = F.shape[1]
-    buf = np.empty((4, n_dim))  # rows [Q; P], P = W Q
+    blas = _blas()
+    r, n_dim = R.shape
+    buf = np.empty((4, n_dim))  # rows [Q; P], P = Q W
     Q = buf[:2]
     P = buf[2:]
     Q[0] = first
     Q[1] = second
-    np.matmul((F @ Q.T).T, F, out=P)
-    g00, g01, _, g11 = (P @ P.T).ravel().tolist()
+    if blas is not None:  # scipy's BLAS: far less call overhead than numpy's at these sizes
+        gemm = blas.dgemm
+        RT = R.T  # Fortran-ordered (D, r): no copies below
+        PT = P.T
+        KT = None if K is None else K.T  # = K, Fortran-ordered
+
+        def apply():  # P = Q W and the Gram rows [Q; P] P^T, (4, 2)
+            Z = gemm(1.0, RT, Q.T, trans_a=1)  # R Q^T, (r, 2)
+            if K is not None:
+                Z = gemm(1.0, KT, Z)
+            gemm(1.0, RT, Z, c=PT, overwrite_c=1)
+            return gemm(1.0, buf.T, PT, trans_a=1).ravel().tolist()
+    else:
+
+        def apply():
+            Z = Q @ R.T
+            if K is not None:
+                Z = Z @ K
+            np.matmul(Z, R, out=P)
+            return (buf @ P.T).ravel().tolist()
+
+    _, _, _, _, g00, g01, _, g11 = apply()
     for _ in range(max_iter):
         # Q = Cholesky-QR orthonormalisation of P's rows (the next subspace).
         if not g00 > 0.0:
@@ -854,9 +944,10 @@ def _top_two(F, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
         if not r11sq > 1e-24 * g11:
             return None
         r11 = math.sqrt(r11sq)
-        np.matmul(np.array([[1.0 / r00, 0.0], [-r01 / (r00 * r11), 1.0 / r11]]), P, out=Q)
-        np.matmul((F @ Q.T).T, F, out=P)
-        h00, h01, h10, h11, g00, g01, _, g11 = (buf @ P.T).ravel().tolist()
+        np.multiply(P[0], 1.0 / r00, out=Q[0])
+        np.multiply(Q[0], -r01 / r11, out=Q[1])
+        Q[1] += P[1] * (1.0 / r11)
+        h00, h01, h10, h11, g00, g01, _, g11 = apply()
         h01 = 0.5 * (h01 + h10)
         # |W Q - Q H|_F^2 = |P|_F^2 - |H|_F^2 for orthonormal rows Q.
         res2 = g00 + g11 - (h00 * h00 + h11 * h11 + 2.0 * h01 * h01)
@@ -866,9 +957,20 @@ def _top_two(F, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
             mid = 0.5 * (h00 + h11)
             c0, c1 = (half + rad, h01) if half >= 0 else (h01, rad - half)
             norm = math.hypot(c0, c1)
-            vec = np.array([[c0 / norm, c1 / norm]]) @ Q
-            return np.array([mid + rad, max(mid - rad, 0.0)]), vec.T
+            vec = Q[0] * (c0 / norm)
+            vec += Q[1] * (c1 / norm)
+            return mid + rad, max(mid - rad, 0.0), vec
     return None
+
+
+@functools.lru_cache(maxsize=1)
+def _blas():
+    """scipy.linalg.blas, or None without scipy (then numpy's matmul is used)."""
+    try:
+        from scipy.linalg import blas
+    except ImportError:
+        return None
+    return blas
 
 
 def _dense_eigen(U, blocks, a, q, n_vec):
