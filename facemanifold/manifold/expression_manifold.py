@@ -228,20 +228,26 @@ class Curve:
     def nearest_node(self, X: np.ndarray) -> np.ndarray:
         """L of the table node nearest to each X (m, D) on each manifold, (m, C)."""
         C, K = self.L.shape
-        d2 = self._sq[None] - 2.0 * (X @ self._Xf.T).reshape(len(X), C, K)
+        d2 = self._sq[None] - 2.0 * (self._Xf @ X.T).T.reshape(len(X), C, K)
         k0 = np.argmin(d2, axis=2)
         return self.L[np.arange(C)[None], k0]
 
-    def _scalars(self, X: np.ndarray, xx: np.ndarray, L: np.ndarray) -> np.ndarray:
-        """(m, C, 4) at L (m, C): e = |X - f|^2, de/dt, d2e/dt2 and |dF/dt|^2 on the
-        segment holding L (t in [0, 1], F(t) = f(L)); ``xx`` (m, 1) = |X|^2."""
+    def _segment(self, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(u, k) for L (m, C): u the position in node steps, k the segment (u - k = t)."""
         # division, as ``_locate``: a node's L lands in the same segment (f'' jumps there)
         u = np.minimum(np.maximum((L - self._L0) / self._step1, 0.0), self._umax)
-        k = np.minimum(u.astype(int), self._kmax)
+        return u, np.minimum(u.astype(int), self._kmax)
+
+    def _coefficients(self, X: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """(m, C, 4, 7): coefficients in t of e - |X|^2, de/dt, d2e/dt2 and |dF/dt|^2 on
+        segments k (m, C), with e = |X - f|^2 (``_poly`` plus the part linear in X)."""
         idx = self._base + k
         b = (self._coef[idx] @ X[:, None, :, None])[..., 0]  # (m, C, 4): A_i . X
-        co = self._poly[idx] + (b @ self._dpoly).reshape(*L.shape, 4, 7)
-        v = (co @ ((u - k)[..., None] ** self._pow)[..., None])[..., 0]
+        return self._poly[idx] + (b @ self._dpoly).reshape(*k.shape, 4, 7)
+
+    def _values(self, co: np.ndarray, t: np.ndarray, xx: np.ndarray) -> np.ndarray:
+        """(m, C, 4): e, de/dt, d2e/dt2 and |dF/dt|^2 at t (m, C); ``xx`` (m, 1) = |X|^2."""
+        v = (co @ (t[..., None] ** self._pow)[..., None])[..., 0]
         v[..., 0] += xx
         return v
 
@@ -267,7 +273,9 @@ class Curve:
         L = self.nearest_node(X)
         xx = np.einsum("md,md->m", X, X)[:, None]
         # in L: g = f'.(X - f) = -e'/(2h), |f'|^2 = |dF/dt|^2/h^2, |f'|^2 - f''.(X - f) = e''/(2h^2)
-        v = self._scalars(X, xx, L)
+        u, k = self._segment(L)
+        co = self._coefficients(X, k)  # of the segments last evaluated (k)
+        v = self._values(co, u - k, xx)
         a = np.ones(L.shape)
         thr = tol * self.step[None]
         for _ in range(max_iter):
@@ -278,7 +286,10 @@ class Curve:
             L_try = np.minimum(np.maximum(L + step, lo), hi)
             if (np.abs(L_try - L) < thr).all():
                 break
-            v_t = self._scalars(X, xx, L_try)
+            u, k_t = self._segment(L_try)
+            if not np.array_equal(k_t, k):  # a step within its segment reuses the polynomial
+                co, k = self._coefficients(X, k_t), k_t
+            v_t = self._values(co, u - k, xx)
             ok = v_t[..., 0] <= v[..., 0] * (1.0 + 1e-12) + 1e-300
             L = np.where(ok, L_try, L)
             v = np.where(ok[..., None], v_t, v)

@@ -255,10 +255,13 @@ class ExpressionModel:
     # ------------------------------------------------------------------ inference
     def _stacked_mixture(self) -> StackedMixture:
         """The eq. 8 tables of all manifolds, rebuilt whenever ``mixtures_`` changes."""
-        mixes = [self.mixtures_[e] for e in EXPRESSIONS]
-        key = tuple(id(a) for mx in mixes for a in (mx, mx.weights_, mx.mu_, mx.sd_, mx.var_))
-        if getattr(self, "_mix_key", None) != key:
-            self._mix_stack, self._mix_key = StackedMixture(mixes), key
+        # a refitted, loaded or replaced mixture has a new var_ array (fit and load set all
+        # four arrays together); the cache holds the arrays, so they are compared by identity
+        key = [self.mixtures_[e].var_ for e in EXPRESSIONS]
+        old = getattr(self, "_mix_key", None)
+        if old is None or any(a is not b for a, b in zip(old, key)):
+            self._mix_stack = StackedMixture([self.mixtures_[e] for e in EXPRESSIONS])
+            self._mix_key = key
         return self._mix_stack
 
     def _infer(self, X: np.ndarray, noise_mm: float | None):
