@@ -10,11 +10,12 @@ to lock onto everywhere on the face.
 
 Speed: the skin shader dominates the path tracer's cost. Most of the face lies outside
 the lips, brows and hair, where their noise layers are mixed in with factor 0 and change
-nothing, so the material holds two Principled BSDFs joined by a Mix Shader whose factor
-is exactly 0 or 1: a plain-skin BSDF (the same inputs the full graph yields where those
-masks are 0) and the full one, chosen by a conservative zone test. Cycles' SVM compiler
-skips the nodes only one branch uses, so the feature layers are evaluated only inside
-their zone; the rendered image is bit-identical to the single full graph.
+nothing, so the material holds three Principled BSDFs joined by Mix Shaders whose factors are
+exactly 0 or 1: a plain-skin BSDF (the same inputs the full graph yields where those
+masks are 0), a hair-only one (where the lip and brow masks are 0) and the full one,
+chosen by conservative zone tests. Cycles' SVM compiler skips the nodes only one branch
+uses, so the feature layers are evaluated only inside their zones; the rendered image is
+bit-identical to the single full graph.
 """
 
 from __future__ import annotations
@@ -232,25 +233,42 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     if "Specular IOR Level" in bsdf.inputs:
         bsdf.inputs["Specular IOR Level"].default_value = SKIN_SPECULAR
 
-    # the fast path outside the feature zones (see the module docstring): where the lip, brow
-    # and hair masks are all 0 the mixes above return their first input unchanged and the
-    # roughness sums to SKIN_ROUGHNESS, so this BSDF gets exactly the full graph's inputs
-    plain = nodes.new("ShaderNodeBsdfPrincipled")
-    plain.name = plain.label = "skin_plain"
-    links.new(_lash_nostril(nodes, links, skin_col), plain.inputs["Base Color"])
-    plain.inputs["Roughness"].default_value = SKIN_ROUGHNESS
-    links.new(bump.outputs["Normal"], plain.inputs["Normal"])
-    if "Specular IOR Level" in plain.inputs:
-        plain.inputs["Specular IOR Level"].default_value = SKIN_SPECULAR
+    # fast paths (see the module docstring). Where the lip, brow and hair masks are all 0 the
+    # mixes above return their first input unchanged and the roughness sums to SKIN_ROUGHNESS:
+    # the plain BSDF gets exactly the full graph's inputs there. Where only the hair mask can be
+    # non-zero (the hair covers much of the head) the hair BSDF does, without the lip and brow
+    # layers. Zone factors are exactly 0 or 1, so each point gets one of the three BSDFs.
+    def principled(name, color, roughness):
+        b = nodes.new("ShaderNodeBsdfPrincipled")
+        b.name = b.label = name
+        links.new(color, b.inputs["Base Color"])
+        if isinstance(roughness, float):
+            b.inputs["Roughness"].default_value = roughness
+        else:
+            links.new(roughness, b.inputs["Roughness"])
+        links.new(bump.outputs["Normal"], b.inputs["Normal"])
+        if "Specular IOR Level" in b.inputs:
+            b.inputs["Specular IOR Level"].default_value = SKIN_SPECULAR
+        return b
+
+    plain = principled("skin_plain", _lash_nostril(nodes, links, skin_col), SKIN_ROUGHNESS)
+    hair_only = principled("skin_hair", _lash_nostril(nodes, links, _mix(nodes, links, hairm, skin_col, hcol)),
+                           _math(nodes, links, "ADD", SKIN_ROUGHNESS,
+                                 _math(nodes, links, "MULTIPLY", hairm, 0.25)))
     brow_zone = (_brow_zone(nodes, links, rest_mask) if features
                  else _nonzero(nodes, links, browm))
-    zone = _math(nodes, links, "MAXIMUM", _nonzero(nodes, links, lipm),
-                 _math(nodes, links, "MAXIMUM", _nonzero(nodes, links, hairm), brow_zone))
+    lip_or_brow = _math(nodes, links, "MAXIMUM", _nonzero(nodes, links, lipm), brow_zone)
+    any_zone = _math(nodes, links, "MAXIMUM", _nonzero(nodes, links, hairm), lip_or_brow)
+    features_mix = nodes.new("ShaderNodeMixShader")
+    features_mix.name = features_mix.label = "skin_zone_lip_brow"
+    links.new(lip_or_brow, features_mix.inputs[0])
+    links.new(hair_only.outputs["BSDF"], features_mix.inputs[1])  # factor 0: hair at most
+    links.new(bsdf.outputs["BSDF"], features_mix.inputs[2])  # factor 1: everything
     mixs = nodes.new("ShaderNodeMixShader")
     mixs.name = mixs.label = "skin_zone"
-    links.new(zone, mixs.inputs[0])
+    links.new(any_zone, mixs.inputs[0])
     links.new(plain.outputs["BSDF"], mixs.inputs[1])  # factor 0: plain skin
-    links.new(bsdf.outputs["BSDF"], mixs.inputs[2])  # factor 1: lips, brows, hair
+    links.new(features_mix.outputs["Shader"], mixs.inputs[2])  # factor 1: lips, brows, hair
     out = next(n for n in nodes if n.type == "OUTPUT_MATERIAL")
     links.new(mixs.outputs["Shader"], out.inputs["Surface"])
     return mat
@@ -374,3 +392,92 @@ def image_material(name: str, image):
     links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
     bsdf.inputs["Roughness"].default_value = 0.5
     return mat
+
+
+# --------------------------------------------------------------------------- bump variants
+
+SKIN_BUMP_MODES = ("finite", "analytic", "none")
+
+
+def _vmath(nodes, links, op, a, b=None, scale=None):
+    n = nodes.new("ShaderNodeVectorMath")
+    n.operation = op
+    for sock, val in ((n.inputs[0], a), (n.inputs[1], b)):
+        if val is None:
+            continue
+        if isinstance(val, tuple):
+            sock.default_value = val
+        else:
+            links.new(val, sock)
+    if scale is not None:
+        if isinstance(scale, (int, float)):
+            n.inputs["Scale"].default_value = float(scale)
+        else:
+            links.new(scale, n.inputs["Scale"])
+    return n.outputs["Value"] if op in ("DOT_PRODUCT", "LENGTH", "DISTANCE") else n.outputs["Vector"]
+
+
+def _analytic_bump(nodes, links, bump):
+    """The Bump node's normal for a Voronoi-F1-distance height, from one Voronoi evaluation.
+
+    The F1 distance's gradient is the unit vector from the nearest feature point (the node's
+    Position output), times the Voronoi scale, in ``rest_mm`` units; the rest frame maps to the
+    skin's object frame by a fixed axis swap (x, y, z mm -> X, -Z, Y m: face_rig), and a Vector
+    Transform takes it to the world. Cycles' Bump node computes ``normalize(N - distance g_t)``
+    (``g_t``: the height gradient in the tangent plane) by finite differences over 0.1 pixel and
+    blends it with N by Strength; this is the same formula with the exact gradient, and the
+    height's two extra Voronoi evaluations (the finite differences) are gone."""
+    height = bump.inputs["Height"].links[0].from_node
+    if height.type != "TEX_VORONOI" or not height.inputs["Vector"].is_linked:
+        return None
+    vin = height.inputs["Vector"].links[0].from_socket
+    scale = float(height.inputs["Scale"].default_value)
+    dist = float(bump.inputs["Distance"].default_value)
+    strength = float(bump.inputs["Strength"].default_value)
+    u = _vmath(nodes, links, "NORMALIZE", _vmath(nodes, links, "SUBTRACT", vin, height.outputs["Position"]))
+    sep = nodes.new("ShaderNodeSeparateXYZ")
+    links.new(u, sep.inputs["Vector"])
+    local = nodes.new("ShaderNodeCombineXYZ")  # gradient per m in the object frame
+    links.new(sep.outputs["X"], local.inputs["X"])
+    links.new(_math(nodes, links, "MULTIPLY", sep.outputs["Z"], -1.0), local.inputs["Y"])
+    links.new(sep.outputs["Y"], local.inputs["Z"])
+    to_world = nodes.new("ShaderNodeVectorTransform")
+    to_world.vector_type = "VECTOR"
+    to_world.convert_from, to_world.convert_to = "OBJECT", "WORLD"
+    links.new(_vmath(nodes, links, "SCALE", local.outputs["Vector"], scale=scale * 1000.0), to_world.inputs[0])
+    g = to_world.outputs["Vector"]
+    n = nodes.new("ShaderNodeNewGeometry").outputs["Normal"]
+    g_t = _vmath(nodes, links, "SUBTRACT", g,
+                 _vmath(nodes, links, "SCALE", n, scale=_vmath(nodes, links, "DOT_PRODUCT", g, n)))
+    bumped = _vmath(nodes, links, "NORMALIZE",
+                    _vmath(nodes, links, "SUBTRACT", n, _vmath(nodes, links, "SCALE", g_t, scale=dist)))
+    return _vmath(nodes, links, "NORMALIZE",
+                  _vmath(nodes, links, "ADD", _vmath(nodes, links, "SCALE", bumped, scale=strength),
+                         _vmath(nodes, links, "SCALE", n, scale=1.0 - strength)))
+
+
+def set_skin_bump(mat, mode: str) -> int:
+    """Re-wire the pore bump of a skin material: ``finite`` (the Bump node, the default),
+    ``analytic`` (same formula, exact gradient, one Voronoi evaluation instead of three) or
+    ``none`` (no bump). Returns how many BSDF normals were re-wired (0: nothing to do)."""
+    if mode not in SKIN_BUMP_MODES:
+        raise ValueError(f"bump mode: one of {SKIN_BUMP_MODES}, got {mode!r}")
+    if mat is None or mat.node_tree is None:
+        return 0
+    nt = mat.node_tree
+    bumps = [n for n in nt.nodes if n.type == "BUMP" and n.inputs["Height"].is_linked]
+    n_done = 0
+    for bump in bumps:
+        targets = [lk.to_socket for lk in nt.links if lk.from_node == bump]
+        if mode == "finite" or not targets:
+            continue
+        normal = _analytic_bump(nt.nodes, nt.links, bump) if mode == "analytic" else None
+        if mode == "analytic" and normal is None:
+            continue  # not a Voronoi height: keep the Bump node
+        for sock in targets:
+            for lk in list(sock.links):
+                nt.links.remove(lk)
+            if normal is not None:
+                nt.links.new(normal, sock)
+            n_done += 1
+    return n_done

@@ -39,12 +39,19 @@ R_CAM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 T_CAM = np.zeros(3)
 
 QUALITY = {
-    # samples, denoise, light bounces (max, diffuse, glossy)
-    "preview": {"samples": 1, "denoise": False, "bounces": (2, 1, 1)},
+    # samples, denoise, light bounces (max, diffuse, glossy), skin pore bump
+    # (face_materials.set_skin_bump: "finite" = the material's Bump node as built, "analytic" =
+    # the same normal from the exact gradient, "none")
+    # preview: 1 spp; the sub-pixel pore bump changes a 640x480 frame by about an eighth of the
+    # 1-spp noise (face pixels: mean |diff| 1.2 vs 9.9 between two noise seeds) and costs ~20%
+    "preview": {"samples": 1, "denoise": False, "bounces": (2, 1, 1), "skin_bump": "none"},
     # The procedural skin shader dominates (~0.13 s per sample at 640x480 on 2 cores; bounces
     # barely matter). 5 spp, no denoiser: OIDN wipes out the skin's fine albedo texture that
-    # point trackers lock onto. Noise is re-seeded per frame (like sensor noise).
-    "eval": {"samples": 5, "denoise": False, "bounces": (4, 2, 2)},
+    # point trackers lock onto. Noise is re-seeded per frame (like sensor noise). The analytic
+    # pore bump saves ~10% and differs from the finite-difference one by a quarter of the
+    # noise (face pixels: mean |diff| 1.5 vs 6.5 between two noise seeds; 0.19 vs 0.62 after
+    # a 3-pixel blur).
+    "eval": {"samples": 5, "denoise": False, "bounces": (4, 2, 2), "skin_bump": "analytic"},
 }
 MARKER_SAMPLES = 16
 # A landmark is visible unless something lies more than this far in front of it along the line
@@ -82,7 +89,7 @@ def build_face_rig(spec: SceneSpec):
 # --------------------------------------------------------------------------- scene set-up
 
 
-def setup_scene(spec: SceneSpec, quality: str, markers: bool):
+def setup_scene(spec: SceneSpec, quality: str, markers: bool, keep_frames: bool = True):
     import bpy
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -101,7 +108,9 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool):
     r.image_settings.file_format = "PNG"
     r.image_settings.color_mode = "RGB"
     r.image_settings.color_depth = "8"
-    r.image_settings.compression = 15
+    # frames that only feed the video are deleted afterwards: store them uncompressed (the PNG
+    # encoder runs on one thread after the render: ~0.02 s per 640x480 frame at level 15)
+    r.image_settings.compression = 15 if keep_frames else 0
     r.film_transparent = False
     scene.frame_start, scene.frame_end = 0, spec.frames - 1
     c = scene.cycles
@@ -109,6 +118,9 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool):
     q = QUALITY[quality]
     c.samples = MARKER_SAMPLES if markers else (spec.samples or q["samples"])
     c.use_adaptive_sampling = False
+    # two area lights and a dim world: the light tree only adds traversal cost (~5% per sample);
+    # without it the same lights are sampled by power (different noise, same expected image)
+    c.use_light_tree = False
     c.use_denoising = bool(q["denoise"]) and not markers
     if c.use_denoising:  # the default OIDN settings add ~3 s per frame
         c.denoiser = "OPENIMAGEDENOISE"
@@ -472,8 +484,13 @@ def run_job(args) -> None:
     spec = load_spec(args.spec).with_quality(args.quality)
     n_frames = spec.frames if args.max_frames is None else min(spec.frames, args.max_frames)
     render = not args.gt_only
-    scene = setup_scene(spec, spec.quality, args.markers)
+    scene = setup_scene(spec, spec.quality, args.markers, keep_frames=bool(args.frames_png))
     rig = build_face_rig(spec)
+    if not args.markers:
+        from scenes.blender.face_materials import set_skin_bump
+
+        for mat in rig.skin.data.materials:
+            set_skin_bump(mat, QUALITY[spec.quality]["skin_bump"])
     if rig.root.parent is not None:
         raise RuntimeError("face root has a parent: its matrix_world cannot be set directly")
     cam, K = setup_camera(scene, spec)
@@ -620,6 +637,7 @@ def run_job(args) -> None:
         "gt_only": bool(args.gt_only),
         "markers": bool(args.markers),
         "samples": int(scene.cycles.samples),
+        "skin_bump": None if args.markers else QUALITY[spec.quality]["skin_bump"],
         "threads": int(scene.render.threads),
         "lights": lights,
         "bpy_version": bpy.app.version_string,
