@@ -179,3 +179,55 @@ def test_bad_input_and_unfitted():
     with pytest.raises(InputError):
         model.manifolds_["joy"].map_L(0.5, method="magic")
     assert neutral_face().shape == (42, 3)
+
+
+def _reference_project(curve, X, tol=1e-4, max_iter=20):
+    """Algorithm 2 on the table written on the D-dimensional f, f', f'' (the search the
+    polynomial form of ``Curve.project`` must reproduce)."""
+    lo, hi = curve.L[None, :, 0], curve.L[None, :, -1]
+    d2 = curve._sq[None] - 2.0 * np.einsum("md,ckd->mck", X, curve.X)
+    L = curve.L[np.arange(curve.L.shape[0])[None], np.argmin(d2, axis=2)]
+    F, d1, dd = curve._hermite(L, 1)
+    R = X[:, None] - F
+    err = np.einsum("mcd,mcd->mc", R, R)
+    a = np.ones(L.shape)
+    for _ in range(max_iter):
+        g = np.einsum("mcd,mcd->mc", d1, R)
+        n2 = np.einsum("mcd,mcd->mc", d1, d1)
+        hess = n2 - np.einsum("mcd,mcd->mc", dd, R)
+        step = a * np.where(hess > 0.2 * n2, g / np.where(hess > 0, hess, 1.0), g / n2)
+        L_try = np.clip(L + step, lo, hi)
+        if np.all(np.abs(L_try - L) < tol * curve.step[None]):
+            break
+        F_t, d1_t, dd_t = curve._hermite(L_try, 1)
+        R_t = X[:, None] - F_t
+        err_t = np.einsum("mcd,mcd->mc", R_t, R_t)
+        ok = err_t <= err * (1.0 + 1e-12) + 1e-300
+        okd = ok[..., None]
+        L = np.where(ok, L_try, L)
+        F, d1, dd = np.where(okd, F_t, F), np.where(okd, d1_t, d1), np.where(okd, dd_t, dd)
+        R, err = np.where(okd, R_t, R), np.where(ok, err_t, err)
+        a = np.where(ok, 1.0, a * 0.5)
+    return L, F
+
+
+def test_table_projection_matches_vector_reference(model):
+    """The scalar-polynomial Gauss-Newton search gives the vector form's L and X_hat, and
+    one frame at a time gives what a batch gives (both up to the stopping tolerance)."""
+    g = rng(7)
+    truth = np.vstack([deformation(e, np.linspace(0.1, 1.0, 4)) for e in EXPRESSIONS])
+    X = np.vstack([truth + g.normal(0.0, s, truth.shape) for s in (0.05, 0.5, 2.0)])
+    curve = model.curve_
+    L, F = curve.project(X)
+    L_ref, F_ref = _reference_project(curve, X)
+    # equal up to the search's own stopping tolerance (1e-4 node steps): the two forms
+    # round |X - f|^2 differently, which can flip the acceptance of a last, tiny step
+    tol = 2e-4 * curve.step.max()
+    assert np.mean(np.abs(L - L_ref) < 1e-9) > 0.98
+    np.testing.assert_allclose(L, L_ref, rtol=0, atol=tol)
+    np.testing.assert_allclose(F, F_ref, rtol=0, atol=tol)
+    one = [model.infer(x, noise_mm=0.5) for x in X[:12]]
+    batch = model.infer_batch(X[:12], noise_mm=0.5)
+    # a batch iterates until all its frames have converged, so it refines further
+    np.testing.assert_allclose([o.X_hat for o in one], batch.X_hat, rtol=0, atol=tol)
+    np.testing.assert_allclose([o.posterior for o in one], batch.posterior, rtol=0, atol=1e-4)
