@@ -377,13 +377,26 @@ class TensorVoting:
             raise InputError(
                 f"Y must have shape (m, {self.X_.shape[1]}) or ({self.X_.shape[1]},), got {np.shape(Y)}"
             )
-        if not np.isfinite(Y).all():
+        if not math.isfinite(Y.sum()) and not np.isfinite(Y).all():  # a finite sum: all finite
             raise InputError("Y contains NaN or inf")
         solver = _check_solver(self.solver if solver is None else solver)
         n_vec = self.max_dim_ if dim is None else self._check_dim(dim)
         q = self.max_dim_ + 1 if dim is None else n_vec + 1
         fast = solver == "fast" and n_vec == 1 and dim is not None
         m, n_dim = Y.shape
+        if fast and m == 1:  # the traversal's call: as below, with less overhead
+            y = Y[0]
+            vid, near = self._search(y)
+            result = self._receive_fast(y, vid, near, q, n_vec) if vid.size else None
+            if result is not None:
+                (low, high), vector = result
+                return TensorVotingQuery(
+                    tangents=vector.reshape(1, n_dim, 1),
+                    dimensions=np.array([1]),
+                    saliency=np.array([high - low]),
+                    eigenvalues=np.array([[low, high]]),
+                    n_voters=np.array([vid.size]),
+                )
         eigenvalues = np.empty((m, q))
         vectors = np.empty((m, n_dim, n_vec))
         n_voters = [0] * m
@@ -896,46 +909,97 @@ def _top_two(R, K, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
     """The two largest eigenpairs of ``W = R^T K R`` by subspace iteration (dim = 1).
 
     ``R`` (r, D) C-ordered rows, ``K`` (r, r) symmetric (None: ``W = R^T R``),
-    ``first``/``second`` (D,) the start vectors.
-    Every step applies ``W`` through ``R`` (two ``r x D x 2`` products, never a Gram
-    or ``D x D`` matrix); the 2 x 2 algebra runs on Python floats. Stops when the
-    block residual ``|W Q - Q H|_F`` is at most ``tol`` times the eigen-gap
+    ``first``/``second`` (D,) the start vectors. Every step applies ``W`` through
+    ``R`` (``r x D x 2`` products, never a Gram or ``D x D`` matrix) to the block
+    ``P_k = Q_0 W^k``, unnormalised (its two rows stay well apart for the few steps
+    taken). From step 2 on, Rayleigh-Ritz on ``span(P_k)`` with ``P_{k+1}`` gives
+    the Ritz pairs and the block residual ``|W Q - Q H|_F`` (``Q`` orthonormal rows
+    of ``span(P_k)``) from one 4 x 4 Gram matrix, all 2 x 2 algebra on Python
+    floats. Stops when the residual is at most ``tol`` times the eigen-gap
     ``mu_1 - mu_2``, which bounds the tangent's angle to the exact eigenvector by
     about ``tol`` radians and the gap's relative error by about ``tol**2``.
     Returns ``mu_1``, ``mu_2`` (floats, descending) and the leading Ritz vector
-    (D,), or None when not converged.
+    (D,), or None when not converged after ``max_iter + 1`` steps.
     """
     blas = _blas()
-    r, n_dim = R.shape
-    buf = np.empty((4, n_dim))  # rows [Q; P], P = Q W
-    Q = buf[:2]
-    P = buf[2:]
-    Q[0] = first
-    Q[1] = second
+    n_dim = R.shape[1]
+    buf = np.empty((4, n_dim))  # two blocks of two rows: P_k and P_{k+1}, alternating
+    blocks = (buf[:2], buf[2:])
+    buf[0] = first
+    buf[1] = second
     if blas is not None:  # scipy's BLAS: far less call overhead than numpy's at these sizes
         gemm = blas.dgemm
         RT = R.T  # Fortran-ordered (D, r): no copies below
-        PT = P.T
         KT = None if K is None else K.T  # = K, Fortran-ordered
 
-        def apply():  # P = Q W and the Gram rows [Q; P] P^T, (4, 2)
-            Z = gemm(1.0, RT, Q.T, trans_a=1)  # R Q^T, (r, 2)
-            if K is not None:
+        def apply(src, dst):  # dst = src W
+            Z = gemm(1.0, RT, src.T, trans_a=1)  # R src^T, (r, 2)
+            if KT is not None:
                 Z = gemm(1.0, KT, Z)
-            gemm(1.0, RT, Z, c=PT, overwrite_c=1)
-            return gemm(1.0, buf.T, PT, trans_a=1).ravel().tolist()
+            gemm(1.0, RT, Z, c=dst.T, overwrite_c=1)
+
+        def gram():
+            return gemm(1.0, buf.T, buf.T, trans_a=1).ravel().tolist()
     else:
 
-        def apply():
-            Z = Q @ R.T
+        def apply(src, dst):
+            Z = src @ R.T
             if K is not None:
                 Z = Z @ K
-            np.matmul(Z, R, out=P)
-            return (buf @ P.T).ravel().tolist()
+            np.matmul(Z, R, out=dst)
 
-    _, _, _, _, g00, g01, _, g11 = apply()
-    for _ in range(max_iter):
-        # Q = Cholesky-QR orthonormalisation of P's rows (the next subspace).
+        def gram():
+            return (buf @ buf.T).ravel().tolist()
+
+    cur = 0
+    for step in range(max_iter + 1):
+        src = blocks[cur]
+        dst = blocks[1 - cur]
+        apply(src, dst)
+        cur = 1 - cur
+        if step < 2:  # the start is rarely within tol after one or two steps
+            continue
+        G = gram()  # 4 x 4, row-major
+        si = 2 - 2 * cur  # first row of src = P_k
+        di = 2 * cur  # first row of dst = P_{k+1} = P_k W
+        m00, m01, m11 = G[5 * si], G[5 * si + 1], G[5 * si + 5]
+        h00, h01 = G[4 * si + di], G[4 * si + di + 1]
+        h10, h11 = G[4 * si + 4 + di], G[4 * si + 5 + di]
+        g00, g01, g11 = G[5 * di], G[5 * di + 1], G[5 * di + 5]
+        # Cholesky M = L L^T of the src Gram; Q = L^-1 src has orthonormal rows.
+        if not m00 > 0.0:
+            return None
+        r00 = math.sqrt(m00)
+        r01 = m01 / r00
+        r11sq = m11 - r01 * r01
+        if not r11sq > 1e-24 * m11:
+            return None
+        r11 = math.sqrt(r11sq)
+        a = 1.0 / r00
+        b = -r01 / (r00 * r11)
+        c = 1.0 / r11
+        # H = Q W Q^T = L^-1 (src dst^T) L^-T, |W Q|_F^2 = tr(L^-1 (dst dst^T) L^-T).
+        h01 = 0.5 * (h01 + h10)
+        t = b * h00 + c * h01
+        q00 = a * a * h00
+        q01 = a * t
+        q11 = b * t + c * (b * h01 + c * h11)
+        t = b * g00 + c * g01
+        norm2 = a * a * g00 + b * t + c * (b * g01 + c * g11)
+        # |W Q - Q H|_F^2 = |W Q|_F^2 - |H|_F^2 for orthonormal rows Q.
+        res2 = norm2 - (q00 * q00 + q11 * q11 + 2.0 * q01 * q01)
+        half = 0.5 * (q00 - q11)
+        rad = math.hypot(half, q01)
+        if res2 <= (tol * 2.0 * rad) ** 2:
+            mid = 0.5 * (q00 + q11)
+            c0, c1 = (half + rad, q01) if half >= 0 else (q01, rad - half)
+            norm = math.hypot(c0, c1)
+            c0 /= norm
+            c1 /= norm
+            vec = src[0] * (a * c0 + b * c1)  # [c0, c1] Q = [c0, c1] L^-1 src
+            vec += src[1] * (c * c1)
+            return mid + rad, max(mid - rad, 0.0), vec
+        # Not converged: orthonormalise the new block (Cholesky of dst dst^T) and go on.
         if not g00 > 0.0:
             return None
         r00 = math.sqrt(g00)
@@ -944,22 +1008,9 @@ def _top_two(R, K, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
         if not r11sq > 1e-24 * g11:
             return None
         r11 = math.sqrt(r11sq)
-        np.multiply(P[0], 1.0 / r00, out=Q[0])
-        np.multiply(Q[0], -r01 / r11, out=Q[1])
-        Q[1] += P[1] * (1.0 / r11)
-        h00, h01, h10, h11, g00, g01, _, g11 = apply()
-        h01 = 0.5 * (h01 + h10)
-        # |W Q - Q H|_F^2 = |P|_F^2 - |H|_F^2 for orthonormal rows Q.
-        res2 = g00 + g11 - (h00 * h00 + h11 * h11 + 2.0 * h01 * h01)
-        half = 0.5 * (h00 - h11)
-        rad = math.hypot(half, h01)
-        if res2 <= (tol * 2.0 * rad) ** 2:
-            mid = 0.5 * (h00 + h11)
-            c0, c1 = (half + rad, h01) if half >= 0 else (h01, rad - half)
-            norm = math.hypot(c0, c1)
-            vec = Q[0] * (c0 / norm)
-            vec += Q[1] * (c1 / norm)
-            return mid + rad, max(mid - rad, 0.0), vec
+        dst[0] *= 1.0 / r00
+        dst[1] -= dst[0] * r01
+        dst[1] *= 1.0 / r11
     return None
 
 
