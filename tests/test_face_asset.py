@@ -588,3 +588,108 @@ def test_tiny_render_has_dark_pupils_red_lips_dark_brows(face, bpy_env, tmp_path
     finally:
         for ob in (cam, light):
             bpy.data.objects.remove(ob)
+
+
+class _TinyScene:
+    """A camera in front of the face and an area light, Cycles at 160x120 (removed on exit)."""
+
+    def __init__(self, bpy, samples=4):
+        self.bpy, self.samples = bpy, samples
+
+    def __enter__(self):
+        bpy = self.bpy
+        scene = bpy.context.scene
+        scene.render.engine = "CYCLES"
+        scene.cycles.device = "CPU"
+        scene.cycles.samples = self.samples
+        scene.cycles.use_denoising = False
+        scene.cycles.seed = 0
+        scene.render.resolution_x, scene.render.resolution_y = 160, 120
+        scene.render.resolution_percentage = 100
+        self.cam = bpy.data.objects.new("tiny_cam", bpy.data.cameras.new("tiny_cam"))
+        self.cam.data.lens = 50.0
+        scene.collection.objects.link(self.cam)
+        scene.camera = self.cam
+        self.cam.location = (0.0, -0.36, 0.0)  # whole face: hair, brows, lips in view
+        self.cam.rotation_euler = (np.pi / 2, 0.0, 0.0)
+        self.light = bpy.data.objects.new("tiny_light", bpy.data.lights.new("tiny_light", "AREA"))
+        self.light.data.energy = 10.0
+        self.light.data.size = 0.3
+        self.light.location = (0.25, -0.5, 0.25)
+        self.light.rotation_euler = (np.radians(60), 0.0, np.radians(27))
+        scene.collection.objects.link(self.light)
+        return self
+
+    def render(self, path):
+        import cv2
+
+        self.bpy.context.scene.render.filepath = str(path)
+        self.bpy.ops.render.render(write_still=True)
+        return cv2.imread(str(path)).astype(float)
+
+    def __exit__(self, *exc):
+        for ob in (self.cam, self.light):
+            self.bpy.data.objects.remove(ob)
+
+
+def test_skin_fast_paths_render_bit_identical(face, bpy_env, tmp_path):
+    """The plain-skin and hair-only BSDFs (Mix Shader zones) give exactly the full graph's image."""
+    bpy = bpy_env
+    nt = face.skin.data.materials[0].node_tree
+    out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
+    zone_mix = nt.nodes["skin_zone"]
+    full = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED"
+                and n.name not in ("skin_plain", "skin_hair"))
+    face.set_activations(ZERO)
+    with _TinyScene(bpy) as ts:
+        fast = ts.render(tmp_path / "fast.png")
+        nt.links.new(full.outputs["BSDF"], out.inputs["Surface"])
+        try:
+            reference = ts.render(tmp_path / "full.png")
+        finally:
+            nt.links.new(zone_mix.outputs["Shader"], out.inputs["Surface"])
+    assert reference.mean() > 5
+    np.testing.assert_array_equal(fast, reference)
+
+
+def test_set_skin_bump_modes(face, bpy_env, tmp_path):
+    bpy = bpy_env
+    from scenes.blender.face_materials import set_skin_bump
+
+    mat = face.skin.data.materials[0]
+
+    def normals(m):
+        return {n.name: (n.inputs["Normal"].links[0].from_node.type if n.inputs["Normal"].is_linked else None)
+                for n in m.node_tree.nodes if n.type == "BSDF_PRINCIPLED"}
+
+    assert len(normals(mat)) == 3 and set(normals(mat).values()) == {"BUMP"}  # as built
+    with pytest.raises(ValueError):
+        set_skin_bump(mat, "smooth")
+    assert set_skin_bump(mat, "finite") == 0 and set(normals(mat).values()) == {"BUMP"}
+    none, analytic = mat.copy(), mat.copy()
+    try:
+        assert set_skin_bump(none, "none") == 3 and set(normals(none).values()) == {None}
+        assert set_skin_bump(analytic, "analytic") == 3
+        assert set(normals(analytic).values()) == {"VECT_MATH"}
+        face.set_activations(ZERO)
+        with _TinyScene(bpy, samples=8) as ts:
+            images = {}
+            for name, m in (("finite", mat), ("analytic", analytic), ("none", none)):
+                face.skin.data.materials[0] = m
+                images[name] = ts.render(tmp_path / f"{name}.png")
+    finally:
+        face.skin.data.materials[0] = mat
+        bpy.data.materials.remove(none)
+        bpy.data.materials.remove(analytic)
+    import cv2
+
+    fg = np.abs(images["finite"] - images["finite"][0, 0]).max(axis=2) > 3  # the head
+
+    def blurred_diff(a, b):
+        return float(np.abs(cv2.GaussianBlur(a - b, (0, 0), 2.0))[fg].mean())
+
+    # the analytic bump is the finite-difference one up to noise; no bump is further off
+    d_analytic, d_none = blurred_diff(images["analytic"], images["finite"]), blurred_diff(
+        images["none"], images["finite"])
+    assert 0 < d_analytic < 1.0, d_analytic
+    assert d_none > d_analytic, (d_none, d_analytic)
