@@ -59,7 +59,7 @@ class DemoConfig:
     resolution: tuple[int, int] | None = None  # None: the specs' own (640x480)
     train_frames: int = 40  # per training sequence
     test_frames: int = 330
-    views_frames: int = 120
+    views_frames: int = 240
     heldout: bool = True
     detector_frames: int = 300
     noise_px: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
@@ -170,19 +170,22 @@ def combined_train_spec(cfg: DemoConfig) -> tuple[str, dict[str, list[int]]]:
 
 
 def views_spec(cfg: DemoConfig) -> str:
-    """A head-motion sequence (yaw +-28 deg) with a few expressions, for the detectors' view
-    bins (the training sequences are frontal). Another seed; never the test sequence."""
+    """A head-motion sequence (yaw +-28 deg) with the expressions and, twice as often, the
+    eye actions, some mixed, for the detectors' view bins, the eyelid regressor and the
+    pose-bias correction (the training sequences are frontal: a lid regressor that never
+    saw a closed eye at 28 deg of yaw reads it open). Another seed; never the test sequence."""
     base = _load(SCENES / "train" / "joy.toml")
     n = cfg.views_frames
-    seq = ("joy", "surprise", "blink_right", "anger", "blink_left", "sadness", "disgust",
-           "eyes_close")
+    seq = (("joy",), ("blink_right",), ("surprise",), ("blink_left",), ("anger",),
+           ("eyes_close",), ("sadness",), ("blink_right",), ("disgust",), ("blink_left",),
+           ("joy", "blink_left"), ("eyes_close",), ("surprise", "blink_right"))
     keys = [{"frame": 0}]
     step = max(2, (n - 2) // (2 * len(seq)))
     f = 1
-    for e in seq:
+    for group in seq:
         if f + 2 * step >= n:
             break
-        keys += [{"frame": f + step // 2, e: 1.0}, {"frame": f + step}]
+        keys += [{"frame": f + step // 2, **{e: 1.0 for e in group}}, {"frame": f + step}]
         f += 2 * step
     doc = {"name": "views", "fps": base["fps"], "frames": n, "seed": 11,
            "quality": cfg.quality, "face": base["face"], "camera": base["camera"],

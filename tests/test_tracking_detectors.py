@@ -116,3 +116,54 @@ def test_lid_regressor_places_closing_lids_and_round_trips(tmp_path):
     assert old.lid_weights_ is None
     est = test.landmarks_2d[0] + 0.5
     np.testing.assert_array_equal(predict_lids(old, test.frames[0], est, est), est)
+
+
+def test_pose_bias_recovers_an_injected_offset_and_round_trips(data, linear, tmp_path):
+    """Labels shifted by a known pose-dependent offset: fit_pose_bias must learn it, detect
+    must subtract it given the pose (and leave detections alone without one)."""
+    import copy
+
+    from facemanifold.tracking.detectors import fit_pose_bias
+
+    train, test = data
+    det = copy.deepcopy(linear)
+    shift = lambda eul: np.array([0.0, 0.08]) * eul[1] + np.array([0.05, 0.0]) * eul[0]  # noqa: E731
+    labels = np.array([train.landmarks_2d[f] - shift(train.euler_deg[f])
+                       for f in range(len(train.frames))])
+    fit_pose_bias(det, train.frames, labels, train.euler_deg, n_jitter=2, start_px=0.5)
+    assert det.pose_bias_.shape == (42, 2, 6) and det.landmark_sigma_.shape == (42,)
+    errs, errs0 = [], []
+    for f in range(len(test.frames)):
+        yaw, pitch = test.euler_deg[f, :2]
+        target = test.landmarks_2d[f] - shift(test.euler_deg[f])
+        r = det.detect(test.frames[f], test.landmarks_2d[f], yaw_deg=yaw, pitch_deg=pitch)
+        r0 = det.detect(test.frames[f], test.landmarks_2d[f], yaw_deg=yaw)  # no correction
+        errs.append(np.linalg.norm(r.points - target, axis=1))
+        errs0.append(np.linalg.norm(r0.points - target, axis=1))
+    errs, errs0 = np.concatenate(errs), np.concatenate(errs0)
+    assert errs0.mean() > 0.4  # the injected offset is visible uncorrected ...
+    assert errs.mean() < 0.6 * errs0.mean()  # ... and mostly removed
+    det.save(tmp_path / "bias.npz")
+    again = LandmarkDetectors.load(tmp_path / "bias.npz")
+    np.testing.assert_allclose(again.pose_bias_, det.pose_bias_)
+    np.testing.assert_allclose(again.landmark_sigma_, det.landmark_sigma_)
+    # a refit forgets the correction (it belongs to the old templates)
+    det.fit(train.frames[:4], train.landmarks_2d[:4])
+    assert det.pose_bias_ is None and det.landmark_sigma_ is None
+
+
+def test_corrupt_pose_bias_is_a_file_format_error(linear, tmp_path):
+    path = tmp_path / "det.npz"
+    linear.save(path)
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["pose_bias"] = np.zeros((42, 2, 5))
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    with pytest.raises(FileFormatError, match="pose bias"):
+        LandmarkDetectors.load(bad)
+    arrays["pose_bias"] = np.zeros((42, 2, 6))
+    arrays["landmark_sigma"] = -np.ones(42)
+    np.savez(bad, **arrays)
+    with pytest.raises(FileFormatError, match="landmark_sigma"):
+        LandmarkDetectors.load(bad)

@@ -121,6 +121,7 @@ def test_cli_track_and_evaluate(render_dirs, tmp_path, capsys):
     header = (out / "track.csv").read_text().splitlines()[0].split(",")
     assert header[:4] == ["frame", "timestamp", "success", "confidence"]
     assert "x_41" in header and "Z_41" in header and "p_surprise" in header and "L_joy" in header
+    assert "A_blink_left" in header  # the activation estimate
     meta = json.loads((out / "track.json").read_text())
     assert meta["n_frames"] == 16 and meta["lost_frames"] == 0
     ev = tmp_path / "eval"
@@ -257,3 +258,29 @@ def test_ray_aware_inference_ignores_depth_along_the_rays(setup):
     mm = trk.noise_for(t, 1.0)
     assert 0.0 < mm < 5.0
     assert Tracker(det, surf, test.K, prior, config=TrackerConfig(noise_mm=None)).noise_for(t, 1) is None
+
+
+def test_load_prior_kinds(tmp_path):
+    """--prior tv|spca|none: the SPCA baseline is fitted to the model's training samples."""
+    from _manifold_fixtures import synthetic_model
+
+    from facemanifold.errors import InputError
+    from facemanifold.tracking.run import load_prior
+    from facemanifold.tracking.tracker import NoPrior, SubspacePrior
+
+    model = synthetic_model()
+    path = model.save(tmp_path / "model.npz")
+    tv, S0 = load_prior(path, "tv")
+    assert hasattr(tv, "infer") and S0.shape == (42, 3)
+    spca, _ = load_prior(path, "spca")
+    assert isinstance(spca, SubspacePrior)
+    X = model.synthesize("joy", 0.7, scaled=True)
+    inf = spca.infer(X)
+    assert inf.X_hat.shape == (126,) and np.all(np.isnan(inf.posterior))
+    assert np.linalg.norm(inf.X_hat - X) < 0.75 * np.linalg.norm(X)  # SPCA: shrunk, but joy
+    none, _ = load_prior(path, "none")
+    assert isinstance(none, NoPrior)
+    with pytest.raises(InputError, match="unknown prior"):
+        load_prior(path, "pca")
+    with pytest.raises(InputError, match="SPCA"):
+        load_prior("none", "spca")

@@ -20,6 +20,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("video", type=Path, help="video file (e.g. a render's video.mp4)")
     p.add_argument("--model", required=True,
                    help="expression model (.npz from `facemanifold train`), or 'none' for no prior")
+    p.add_argument("--prior", choices=("tv", "spca", "none"), default="tv",
+                   help="shape prior: the model's Tensor Voting manifolds (default), shrinkage "
+                        "PCA (eq. 13, 90%% energy) fitted to the model's training samples, or "
+                        "none (the comparison of issue 5)")
     p.add_argument("--detectors", type=Path, default=None,
                    help="landmark detectors (.npz from `facemanifold train-detectors`; default: "
                         "detectors.npz next to the model)")
@@ -79,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"no detectors: {detectors} not found; pass --detectors")
     summary = track_file(args.video, args.out, detectors=detectors, model=args.model,
                          face=args.face, K=K, camera=args.camera, max_frames=args.max_frames,
-                         overlay=not args.no_overlay, progress=args.progress)
+                         overlay=not args.no_overlay, progress=args.progress, prior=args.prior)
     keys = ("n_frames", "success_rate", "lost_frames", "tracking_fps")
     print(json.dumps({k: summary[k] for k in keys}))
     return 0

@@ -10,8 +10,10 @@ Metrics (``metrics.json``), on frames the tracker reports as successful unless n
   error (mm); success rate and lost frames (over all frames).
 - Expressions: accuracy of argmax posterior against the dominant ground-truth expression on
   frames whose largest activation is >= 0.5; Pearson r per expression of L (scaled) and of
-  the posterior-weighted activation p * L against the ground-truth activation; blink F1 per
-  eye with both thresholded at 0.5 (an eye is closed when its blink or ``eyes_close`` is).
+  the posterior-weighted activation p * L, and of the tracker's activation estimate (``A_``
+  columns, facemanifold.manifold.groups; p * L for older tracks) against the ground-truth
+  activation; blink F1 per eye from the activation estimate, both thresholded at 0.5 (an
+  eye is closed when its blink or ``eyes_close`` is).
 - Plots: ``ced.png``, ``errors_over_time.png``, ``pose_over_time.png``,
   ``expressions_over_time.png`` (probability and L against ground truth, like Figures 9-10).
 """
@@ -142,6 +144,13 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
         expr_metrics["accuracy"] = None
         expr_metrics["accuracy_frames"] = int(strong.sum())
     pl = p * Ls
+    # the tracker's activation estimate (A_ columns: within-group posterior x L); older
+    # tracks without them: the posterior-weighted activation p x L
+    have_act = all(f"A_{e}" in tr for e in exprs)
+    A = (np.column_stack([tr[f"A_{e}"][:n] for e in exprs]) if have_act else pl)
+    expr_metrics["activation_source"] = "A_ columns" if have_act else "p x L"
+    expr_metrics["pearson_activation"] = {e: _pearson(np.where(ok, A[:, k], np.nan), act[:, k])
+                                          for k, e in enumerate(exprs)}
     expr_metrics["pearson_L"] = {e: _pearson(np.where(ok, Ls[:, k], np.nan), act[:, k])
                                  for k, e in enumerate(exprs)}
     expr_metrics["pearson_pL"] = {e: _pearson(np.where(ok, pl[:, k], np.nan), act[:, k])
@@ -153,7 +162,7 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
         if not ks:
             continue
         truth = act[:, ks].max(1) >= 0.5
-        pred = np.nan_to_num(pl[:, ks], nan=0.0).max(1) >= 0.5
+        pred = np.nan_to_num(A[:, ks], nan=0.0).max(1) >= 0.5
         blink[eye] = _f1(pred[ok], truth[ok])
     expr_metrics["blink"] = blink
     metrics = {
@@ -171,11 +180,11 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "metrics.json", metrics)
     if plots:
-        _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, act, exprs, ok, n)
+        _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n)
     return metrics
 
 
-def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, act, exprs, ok, n):
+def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n):
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 4))
     ax.plot(xs, ced)
@@ -220,6 +229,7 @@ def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, act, exprs, ok, n):
         a.plot(frames, act[:, k], "k-", lw=1, label="GT activation")
         a.plot(frames, np.where(ok, p[:, k], np.nan), "C0-", lw=1, label="Prob.")
         a.plot(frames, np.where(ok, Ls[:, k], np.nan), "C3--", lw=1, label="L")
+        a.plot(frames, np.where(ok, A[:, k], np.nan), "C2-", lw=1.2, label="activation")
         a.set_ylim(-0.05, 1.1)
         a.set_ylabel(e, rotation=0, ha="right", fontsize=8)
         a.grid(alpha=0.3)

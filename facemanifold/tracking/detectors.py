@@ -22,6 +22,13 @@ Two detector types (``method``):
 An optional per-eye upper-lid regressor (:func:`fit_lids`, :func:`predict_lids`; ridge on
 the normalised eye patch, ``lid_weights`` in the file; older files load without it).
 
+An optional pose-bias correction (:func:`fit_pose_bias`, ``pose_bias`` in the file): a
+template learnt over many head poses is biased towards its average appearance, so a
+pitched nose tip is found ~0.2 px per degree short of its true position (scenes/test.toml),
+which pulls eq. 10 towards frontal. The offset of each detection from the true landmark
+is regressed, on the training frames, on the head's yaw and pitch (:func:`pose_features`)
+and subtracted at detection time when the caller passes its current pose estimate.
+
 Parameters are saved as NPZ with ``allow_pickle=False`` (boosted models as the YAML text
 of ``cv2.ml`` FileStorage, held in string arrays), never as pickles.
 
@@ -170,6 +177,7 @@ class LandmarkDetectors:
             Occluded landmarks are not used as training samples.
         """
         self._check_params()
+        self.pose_bias_ = self.landmark_sigma_ = None  # old templates': see fit_pose_bias
         L = np.asarray(landmarks_2d, dtype=float)
         if L.ndim != 3 or L.shape[2] != 2 or len(L) != len(images) or len(L) == 0:
             raise InputError(f"landmarks_2d must be (F, n, 2) with F = {len(images)} frames")
@@ -334,7 +342,8 @@ class LandmarkDetectors:
         return similarity_fit(predicted, self.ref_shape_, weights)
 
     def detect(self, image: np.ndarray, predicted: np.ndarray, *, search_radius: int | None = None,
-               yaw_deg: float = 0.0, prior_sigma: float | None = None,
+               yaw_deg: float = 0.0, pitch_deg: float | None = None,
+               prior_sigma: float | None = None,
                weights: np.ndarray | None = None) -> Detections:
         """Search a window around each predicted landmark; return refined positions.
 
@@ -347,6 +356,9 @@ class LandmarkDetectors:
             Half-size of the search window in canonical pixels (default ``train_radius``).
         yaw_deg : float
             Current yaw estimate (selects the view).
+        pitch_deg : float, optional
+            Current pitch estimate: with ``yaw_deg``, selects the pose-bias correction (if
+            the detectors have one, see :func:`fit_pose_bias`); None: no correction.
         prior_sigma : float, optional
             Gaussian preference (canonical px) for positions near the prediction.
         weights : (n,) float, optional
@@ -388,6 +400,9 @@ class LandmarkDetectors:
                 resp_all[i] = 1.0 / (1.0 + np.exp(-raw.reshape(2 * rad + 1, 2 * rad + 1)))
         out, conf, psr = _peaks(resp_all, prior)
         out = cpred + out
+        bias = getattr(self, "pose_bias_", None)
+        if bias is not None and pitch_deg is not None:
+            out = out - bias @ pose_features(yaw_deg, pitch_deg)
         return Detections(points=apply_affine(Minv, out), confidence=conf, canonical_scale=scale,
                           psr=psr)
 
@@ -410,6 +425,10 @@ class LandmarkDetectors:
             arrays["neutral_shape"] = self.neutral_shape_
         if getattr(self, "lid_weights_", None) is not None:
             arrays["lid_weights"] = np.asarray(self.lid_weights_, float)
+        if getattr(self, "pose_bias_", None) is not None:
+            arrays["pose_bias"] = np.asarray(self.pose_bias_, float)
+        if getattr(self, "landmark_sigma_", None) is not None:
+            arrays["landmark_sigma"] = np.asarray(self.landmark_sigma_, float)
         if self.method == "boost":
             texts = []
             with tempfile.TemporaryDirectory() as tmp:
@@ -451,9 +470,23 @@ class LandmarkDetectors:
             # eyelid regressor: absent in older files (the tracker then uses the detectors)
             det.lid_weights_ = (np.asarray(d["lid_weights"], float) if "lid_weights" in d
                                 else None)
-            if det.lid_weights_ is not None and det.lid_weights_.shape != (
-                    2, LID_PATCH[0] * LID_PATCH[1] + 1, 2):
+            if det.lid_weights_ is not None and det.lid_weights_.shape not in (
+                    (2, LID_FEATURES + 1, 2), (2, LID_FEATURES * len(LID_POSE_TERMS) + 1, 2)):
                 raise FileFormatError(f"{path}: lid regressor has shape {det.lid_weights_.shape}")
+            # pose-bias correction: absent in older files (no correction)
+            det.pose_bias_ = np.asarray(d["pose_bias"], float) if "pose_bias" in d else None
+            if det.pose_bias_ is not None and (
+                    det.pose_bias_.shape != (len(det.ref_shape_), 2, N_POSE_FEATURES)
+                    or not np.all(np.isfinite(det.pose_bias_))):
+                raise FileFormatError(f"{path}: pose bias has shape {det.pose_bias_.shape} "
+                                      "or non-finite values")
+            det.landmark_sigma_ = (np.asarray(d["landmark_sigma"], float)
+                                   if "landmark_sigma" in d else None)
+            if det.landmark_sigma_ is not None and (
+                    det.landmark_sigma_.shape != (len(det.ref_shape_),)
+                    or not np.all(det.landmark_sigma_ > 0)):
+                raise FileFormatError(f"{path}: landmark_sigma must be {len(det.ref_shape_)} "
+                                      "positive values")
             thr = float(d["psr_threshold"]) if "psr_threshold" in d else float("nan")
             if np.isfinite(thr):
                 det.psr_threshold_ = thr
@@ -517,11 +550,106 @@ def _peaks(resp: np.ndarray, prior: np.ndarray | None):
     return offsets, conf, psr
 
 
+# ---------------------------------------------------------------------- pose bias
+N_POSE_FEATURES = 6
+#: ridge on the pose-bias coefficients (relative to the feature energy per sample)
+POSE_BIAS_RIDGE = 1e-3
+
+
+def pose_features(yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    """(6,) quadratic pose features [1, y, p, y^2, p^2, y p], y = yaw/30, p = pitch/15."""
+    y, p = float(yaw_deg) / 30.0, float(pitch_deg) / 15.0
+    return np.array([1.0, y, p, y * y, p * p, y * p])
+
+
+def fit_pose_bias(det: LandmarkDetectors, images, landmarks_2d: np.ndarray,
+                  euler_deg: np.ndarray, visible: np.ndarray | None = None, *,
+                  search_radius: int | None = None, prior_sigma: float | None = None,
+                  start_px: float = 1.0, n_jitter: int = 2, seed: int = 0) -> LandmarkDetectors:
+    """Learn each detector's systematic offset as a function of head pose.
+
+    Runs :meth:`LandmarkDetectors.detect` on training frames from the true landmarks
+    plus ``start_px`` Gaussian noise (image px, like the tracker's prediction), with the
+    tracker's ``search_radius`` and ``prior_sigma``, and fits, per landmark and axis, the
+    offset (canonical px) from the true position by ridge regression on
+    :func:`pose_features`. Sets ``det.pose_bias_`` (n, 2, 6) and ``det.landmark_sigma_``
+    (n,), the RMS residual (canonical px) after the correction: the tracker weights eq. 10
+    by its inverse square (a nose tip, whose appearance changes most with pose, counts
+    less than an eye corner).
+
+    Parameters
+    ----------
+    images : sequence of (h, w[, 3]) uint8
+    landmarks_2d : (F, n, 2)
+    euler_deg : (F, 3) ground-truth [yaw, pitch, roll] of each frame
+    visible : (F, n) bool, optional
+    """
+    det._check_fitted()
+    L = np.asarray(landmarks_2d, float)
+    E = np.asarray(euler_deg, float)
+    F, n, _ = L.shape
+    if E.shape != (F, 3):
+        raise InputError(f"euler_deg must be ({F}, 3), got {E.shape}")
+    vis = np.ones((F, n), bool) if visible is None else np.asarray(visible, bool)
+    rng = np.random.default_rng(seed)
+    phi, off, ok = [], [], []
+    saved = getattr(det, "pose_bias_", None)
+    det.pose_bias_ = None
+    try:
+        for f in range(F):
+            gray = to_gray(images[f])
+            for _ in range(n_jitter):
+                r = det.detect(gray, L[f] + rng.normal(0, start_px, L[f].shape),
+                               search_radius=search_radius, yaw_deg=E[f, 0],
+                               prior_sigma=prior_sigma, weights=vis[f] + 1e-3)
+                A = det.canonical_warp(L[f], vis[f] + 1e-3)[:, :2]
+                phi.append(pose_features(E[f, 0], E[f, 1]))
+                off.append((r.points - L[f]) @ A.T)
+                ok.append(vis[f])
+    finally:
+        det.pose_bias_ = saved
+    Phi, off, ok = np.array(phi), np.array(off), np.array(ok)
+    coef = np.zeros((n, 2, N_POSE_FEATURES))
+    sigma = np.full(n, np.nan)
+    for i in range(n):
+        m = ok[:, i]
+        if m.sum() < 4 * N_POSE_FEATURES:
+            continue
+        X = Phi[m]
+        # robust to the odd failed detection: drop offsets beyond 3 canonical px
+        y = off[m, i]
+        good = np.all(np.abs(y) < 3.0, axis=1)
+        X, y = X[good], y[good]
+        if len(X) < 4 * N_POSE_FEATURES:
+            continue
+        A = X.T @ X + POSE_BIAS_RIDGE * len(X) * np.diag(np.r_[0.0, np.ones(N_POSE_FEATURES - 1)])
+        coef[i] = np.linalg.solve(A, X.T @ y).T
+        sigma[i] = np.sqrt(np.mean(np.sum((y - X @ coef[i].T) ** 2, axis=1)))
+    sigma[~np.isfinite(sigma)] = np.nanmax(sigma) if np.isfinite(sigma).any() else 1.0
+    det.pose_bias_ = coef
+    det.landmark_sigma_ = np.maximum(sigma, 0.05)
+    return det
+
+
 # ---------------------------------------------------------------------- eyelid regressor
 #: iBUG-68 numbers of each eye: (corner a, corner b, upper lid 1, upper lid 2)
 LID_EYES_IBUG = ((36, 39, 37, 38), (42, 45, 43, 44))
 LID_PATCH = (24, 16)  # (w, h) samples of the eye patch
+LID_FEATURES = LID_PATCH[0] * LID_PATCH[1]
 LID_RIDGE = 1.0
+#: pose terms that modulate the lid regressor: features x (1, yaw/30, pitch/15); the far
+#: eye at 28 deg of yaw looks nothing like a frontal one
+LID_POSE_TERMS = ("1", "yaw", "pitch")
+
+
+def lid_pose_features(patch: np.ndarray, yaw_deg: float | None, pitch_deg: float | None,
+                      n_weights: int) -> np.ndarray:
+    """Regressor input [x, x yaw/30, x pitch/15, 1] (pose-modulated weights) or [x, 1]."""
+    if n_weights == LID_FEATURES + 1:
+        return np.r_[patch, 1.0]
+    y = 0.0 if yaw_deg is None else float(yaw_deg) / 30.0
+    p = 0.0 if pitch_deg is None else float(pitch_deg) / 15.0
+    return np.r_[patch, y * patch, p * patch, 1.0]
 
 
 def _lid_indices() -> np.ndarray:
@@ -572,18 +700,25 @@ def _lid_frame(ca, cb):
 
 
 def fit_lids(det: LandmarkDetectors, images, landmarks_2d: np.ndarray, *, n_jitter: int = 8,
-             jitter_px: float = 0.5, seed: int = 0) -> LandmarkDetectors:
+             jitter_px: float = 0.5, seed: int = 0,
+             euler_deg: np.ndarray | None = None) -> LandmarkDetectors:
     """Fit the per-eye upper-lid regressor (ridge on the normalised eye patch).
 
     Target: each upper-lid landmark's offset from the corners' midpoint along the eye's
     vertical axis, in eye widths. The warp and the corners are jittered (``jitter_px``
     canonical px), like the tracker's estimate; the upper lids in the jittered estimate
-    are left at random open/closed positions so the warp does not leak the answer.
+    are left at random open/closed positions so the warp does not leak the answer. With
+    ``euler_deg`` (F, 3) the weights are modulated by the head's yaw and pitch
+    (:func:`lid_pose_features`); :func:`predict_lids` then needs the current pose.
     """
     det._check_fitted()
     L = np.asarray(landmarks_2d, float)
     rng = np.random.default_rng(seed)
     idx = _lid_indices()
+    n_w = LID_FEATURES + 1 if euler_deg is None else LID_FEATURES * len(LID_POSE_TERMS) + 1
+    E = None if euler_deg is None else np.asarray(euler_deg, float)
+    if E is not None and E.shape != (len(L), 3):
+        raise InputError(f"euler_deg must be ({len(L)}, 3), got {E.shape}")
     feats: list[list[np.ndarray]] = [[], []]
     targ: list[list[np.ndarray]] = [[], []]
     for f in range(len(L)):
@@ -598,16 +733,18 @@ def fit_lids(det: LandmarkDetectors, images, landmarks_2d: np.ndarray, *, n_jitt
                 ca = cgt[idx[e, 0]] + rng.normal(0, jitter_px, 2)
                 cb = cgt[idx[e, 1]] + rng.normal(0, jitter_px, 2)
                 c, _, ey, width = _lid_frame(ca, cb)
-                feats[e].append(lid_features(canon, ca, cb))
+                feats[e].append(lid_pose_features(
+                    lid_features(canon, ca, cb), None if E is None else E[f, 0],
+                    None if E is None else E[f, 1], n_w))
                 targ[e].append([(cgt[k] - c) @ ey / width for k in idx[e, 2:]])
     def ridge(X, y):
         A = X.T @ X + LID_RIDGE * np.diag(np.r_[np.ones(X.shape[1] - 1), 0.0])
         return np.linalg.solve(A, X.T @ y)
 
-    W = np.zeros((2, LID_PATCH[0] * LID_PATCH[1] + 1, 2))
+    W = np.zeros((2, n_w, 2))
     frame_of = np.repeat(np.arange(len(L)), n_jitter)
     for e in range(2):
-        X = np.column_stack([np.array(feats[e]), np.ones(len(feats[e]))])
+        X = np.array(feats[e])
         y = np.array(targ[e])
         W[e] = ridge(X, y)
         # undo the ridge's shrinkage towards the mean lid (a closing lid read as half
@@ -626,7 +763,8 @@ def fit_lids(det: LandmarkDetectors, images, landmarks_2d: np.ndarray, *, n_jitt
 
 
 def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarray,
-                 points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+                 points: np.ndarray, weights: np.ndarray | None = None, *,
+                 yaw_deg: float | None = None, pitch_deg: float | None = None) -> np.ndarray:
     """Return ``points`` with the upper-lid landmarks placed by the lid regressor.
 
     ``predicted`` (the current estimate) sets the canonical warp; the eye corners are taken
@@ -647,7 +785,7 @@ def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarra
     for e in range(2):
         ca, cb = cp[idx[e, 0]], cp[idx[e, 1]]
         c, ex, ey, width = _lid_frame(ca, cb)
-        x = np.r_[lid_features(canon, ca, cb), 1.0]
+        x = lid_pose_features(lid_features(canon, ca, cb), yaw_deg, pitch_deg, W.shape[1])
         off = x @ W[e]
         for j, k in enumerate(idx[e, 2:]):
             along = (cp[k] - c) @ ex

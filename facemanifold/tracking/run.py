@@ -28,8 +28,14 @@ from facemanifold.errors import FileFormatError, InputError
 from facemanifold.io.atomic import atomic_temp_path, write_json, write_text
 from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
 from facemanifold.tracking.backproject import FaceSurface, load_face_mesh
-from facemanifold.tracking.detectors import LandmarkDetectors, fit_lids
-from facemanifold.tracking.tracker import FrameResult, NoPrior, Tracker, TrackerConfig
+from facemanifold.tracking.detectors import LandmarkDetectors, fit_lids, fit_pose_bias
+from facemanifold.tracking.tracker import (
+    FrameResult,
+    NoPrior,
+    SubspacePrior,
+    Tracker,
+    TrackerConfig,
+)
 
 CAMERA_FORMAT = "facemanifold.camera"
 
@@ -103,9 +109,18 @@ def open_video(path: str | os.PathLike):
     return first, (fps if fps > 0 else 25.0)
 
 
-def load_prior(model: str | os.PathLike | None):
-    """``None``/``'none'`` -> NoPrior; else ``ExpressionModel.load(path)``."""
+PRIORS = ("tv", "spca", "none")
+
+
+def load_prior(model: str | os.PathLike | None, kind: str = "tv"):
+    """``None``/``'none'`` (or ``kind='none'``) -> NoPrior; else ``ExpressionModel.load(path)``
+    (``kind='tv'``) or shrinkage PCA fitted to that model's training samples
+    (``kind='spca'``). Returns (prior, model neutral shape or None)."""
+    if kind not in PRIORS:
+        raise InputError(f"unknown prior {kind!r}; expected one of {PRIORS}")
     if model is None or str(model).lower() == "none":
+        if kind == "spca":
+            raise InputError("the SPCA prior is fitted to a model's training samples: pass --model")
         return NoPrior(), None
     path = Path(model)
     if not path.is_file():
@@ -116,6 +131,10 @@ def load_prior(model: str | os.PathLike | None):
     S0 = np.asarray(m.neutral_shape, float)
     if S0.shape != (N_LANDMARKS, 3):
         raise InputError(f"model {path}: neutral shape {S0.shape}, expected ({N_LANDMARKS}, 3)")
+    if kind == "none":
+        return NoPrior(), S0
+    if kind == "spca":
+        return SubspacePrior(m.training_samples(), expressions=m.expressions), S0
     return m, S0
 
 
@@ -128,6 +147,7 @@ def csv_columns(expressions) -> list[str]:
     cols += [f"X_{i}" for i in range(n)] + [f"Y_{i}" for i in range(n)] + [f"Z_{i}" for i in range(n)]
     cols += [f"p_{e}" for e in expressions] + [f"L_{e}" for e in expressions]
     cols += [f"Lraw_{e}" for e in expressions]
+    cols += [f"A_{e}" for e in expressions]
     return cols
 
 
@@ -142,6 +162,7 @@ def result_row(r: FrameResult, fps: float) -> list:
     L3 = r.landmarks_3d_camera
     row += [fmt(v) for v in L3[:, 0]] + [fmt(v) for v in L3[:, 1]] + [fmt(v) for v in L3[:, 2]]
     row += [fmt(v) for v in r.posterior] + [fmt(v) for v in r.L_scaled] + [fmt(v) for v in r.L]
+    row += [fmt(v) for v in r.activation]
     return row
 
 
@@ -182,7 +203,8 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
                model: str | os.PathLike | None, face: str | os.PathLike | None = None,
                K: np.ndarray | None = None, camera: str | os.PathLike | None = None,
                max_frames: int | None = None, overlay: bool = True,
-               config: TrackerConfig | None = None, progress: bool = False) -> dict:
+               config: TrackerConfig | None = None, progress: bool = False,
+               prior: str = "tv") -> dict:
     """Track ``video`` into ``out`` (track.csv, track.json, overlay.mp4). Returns the summary."""
     from facemanifold.io.video import iter_video
 
@@ -205,7 +227,8 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
     # face mesh, model, detectors
     face = Path(face) if face else video.parent / "face.ply"
     mesh = load_face_mesh(face)
-    prior, S0_model = load_prior(model)
+    prior_kind = prior
+    prior, S0_model = load_prior(model, prior_kind)
     S0_ply = ply_landmarks(face, mesh)
     det = LandmarkDetectors.load(detectors)
     if det.n_landmarks != N_LANDMARKS:
@@ -263,14 +286,15 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
         "video": str(video), "n_frames": n, "fps": fps, "image_size": [W, H],
         "camera": {"K": K.tolist(), "source": cam_src},
         "face_mesh": str(face), "model": str(model) if model else "none",
-        "prior": type(prior).__name__, "detectors": str(detectors), "detector_method": det.method,
+        "prior": type(prior).__name__, "prior_kind": prior_kind, "detectors": str(detectors), "detector_method": det.method,
         "neutral_shape": "face mesh landmarks" if S0_ply is not None else "model",
         "model_S0_offset_mm": s0_offset,
         "expressions": list(expressions),
         "columns_note": "pose_T mm and pose_R axis-angle radians of the head->camera pose "
                         "(X_cam = R X_head + T); yaw/pitch/roll degrees (geometry.py); x/y "
                         "pixels; X/Y/Z camera-frame mm; p_ posterior; L_ scaled activation "
-                        "(L / L_max of training); Lraw_ manifold coordinate",
+                        "(L / L_max of training); Lraw_ manifold coordinate; A_ activation estimate "
+                        "(within-group posterior x L_, see facemanifold.manifold.groups)",
         "success_rate": float(ok.mean()) if n else 0.0,
         "lost_frames": int((~ok).sum()),
         "tracking_fps": n / elapsed if elapsed > 0 else None,
@@ -283,10 +307,10 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
     return summary
 
 
-def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method: str = "linear",
-                                 n_views: int = 3, max_frames: int = 300,
-                                 patch_size: int = 15, train_radius: int = 6) -> dict:
-    """Train landmark detectors on rendered folders (video.mp4 + groundtruth.json)."""
+def training_frames(render_dirs, max_frames: int = 300):
+    """Frames of rendered folders with their ground truth, every ``stride``-th so that at most
+    about ``max_frames`` remain: (frames, landmarks_2d (F, n, 2), euler_deg (F, 3),
+    visible (F, n), neutral shape (n, 3), stride)."""
     from facemanifold.io.groundtruth import load_groundtruth  # training data, not tracking
     from facemanifold.io.video import iter_video
 
@@ -296,7 +320,7 @@ def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method:
     gts = [load_groundtruth(d) for d in dirs]
     total = sum(g.n_frames for g in gts)
     stride = max(1, int(np.ceil(total / max_frames)))
-    frames, L, yaw, vis = [], [], [], []
+    frames, L, euler, vis = [], [], [], []
     S0 = None
     for d, gt in zip(dirs, gts):
         S0 = gt.neutral_shape if S0 is None else S0
@@ -305,14 +329,27 @@ def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method:
                 continue
             frames.append(img)
             L.append(gt.landmarks_2d[f])
-            yaw.append(gt.euler_deg[f, 0])
+            euler.append(gt.euler_deg[f])
             vis.append(gt.visible[f])
+    return frames, np.array(L), np.array(euler), np.array(vis), np.asarray(S0, float), stride
+
+
+def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method: str = "linear",
+                                 n_views: int = 3, max_frames: int = 300,
+                                 patch_size: int = 15, train_radius: int = 6) -> dict:
+    """Train landmark detectors on rendered folders (video.mp4 + groundtruth.json): the
+    patch experts, the upper-lid regressor and the pose-bias correction (at the tracker's
+    default search settings)."""
+    frames, L, euler, vis, S0, stride = training_frames(render_dirs, max_frames)
     det = LandmarkDetectors(method=method, n_views=n_views, patch_size=patch_size,
                             train_radius=train_radius)
     t0 = time.perf_counter()
-    det.fit(frames, np.array(L), np.array(yaw), np.array(vis))
-    fit_lids(det, frames, np.array(L))  # the per-eye upper-lid regressor (blinks)
-    det.neutral_shape_ = np.asarray(S0, float)
+    det.fit(frames, L, euler[:, 0], vis)
+    fit_lids(det, frames, L, euler_deg=euler)  # the per-eye upper-lid regressor (blinks)
+    cfg = TrackerConfig()
+    radius = cfg.search_radius or max(1, int(round(cfg.search_scale * det.train_radius)))
+    fit_pose_bias(det, frames, L, euler, vis, search_radius=radius, prior_sigma=cfg.prior_sigma)
+    det.neutral_shape_ = S0
     det.save(out)
     return {"frames": len(frames), "stride": stride, "seconds": time.perf_counter() - t0,
             "out": str(out), "method": method, "n_views": n_views}

@@ -88,6 +88,25 @@ class NoPrior:
         return Inference(X_hat=X, posterior=nan, L=nan.copy(), L_scaled=nan.copy())
 
 
+class SubspacePrior:
+    """The shrinkage-PCA baseline as a prior (eq. 13, Gu & Kanade 2006): ``X_hat`` is the
+    SPCA estimate of X~ from PCA of ``samples`` (n, 126) at ``energy``; no posteriors or
+    L (NaN). What issue 5 compares the manifold prior with."""
+
+    def __init__(self, samples: np.ndarray, *, energy: float = 0.9,
+                 expressions: tuple[str, ...] = EXPRESSIONS) -> None:
+        from facemanifold.manifold.baselines import PCABaseline
+
+        self.pca = PCABaseline(energy=energy, shrinkage=True).fit(samples)
+        self.expressions = tuple(expressions)
+
+    def infer(self, X_tilde: np.ndarray) -> Inference:
+        X = np.asarray(X_tilde, dtype=float).ravel()
+        nan = np.full(len(self.expressions), np.nan)
+        return Inference(X_hat=self.pca.project(X), posterior=nan, L=nan.copy(),
+                         L_scaled=nan.copy())
+
+
 @dataclass
 class TrackerConfig:
     """Tuning of :class:`Tracker` (pixels unless noted)."""
@@ -143,6 +162,15 @@ class TrackerConfig:
     use_lids: bool = True
     #: weight in eq. 10 of the regressor-placed upper lids (relative to a detection)
     lid_pose_weight: float = 0.0
+    #: subtract the detectors' learnt pose-dependent offsets (if they have them; see
+    #: detectors.fit_pose_bias), given the current yaw and pitch estimate
+    pose_bias: bool = True
+    #: weight each landmark in eq. 10 by (median sigma / sigma_i)^2, sigma_i its detector's
+    #: residual on the training frames (if the detectors have it; detectors.fit_pose_bias)
+    noise_weights: bool = True
+    #: explain each frame by one face expression plus one eye action (closing, blinks)
+    #: instead of one manifold (facemanifold.manifold.groups; an ExpressionModel prior only)
+    expression_groups: bool = True
 
 
 @dataclass
@@ -160,6 +188,9 @@ class FrameResult:
     posterior: np.ndarray = field(default_factory=lambda: np.full(8, np.nan))
     L: np.ndarray = field(default_factory=lambda: np.full(8, np.nan))
     L_scaled: np.ndarray = field(default_factory=lambda: np.full(8, np.nan))
+    #: activation estimate per expression in [0, 1]: the grouped prior's within-group
+    #: posterior x L_scaled (facemanifold.manifold.groups), else posterior x L_scaled
+    activation: np.ndarray = field(default_factory=lambda: np.full(8, np.nan))
     visible: np.ndarray = field(default_factory=lambda: np.zeros(42, bool))
     n_iter: int = 0
     mode: str = "lost"  # 'init', 'track' or 'lost'
@@ -203,6 +234,10 @@ class Tracker:
             raise InputError(f"detectors have {detectors.n_landmarks} landmarks, the model "
                              f"{surface.n_landmarks}")
         self.config = config or TrackerConfig()
+        if self.config.expression_groups and callable(getattr(self.prior, "_infer", None)):
+            from facemanifold.manifold.groups import GroupedPrior
+
+            self.prior = GroupedPrior(self.prior)
         mode = self.config.pose_points
         if mode not in ("auto", "model", "neutral"):
             raise InputError(f"pose_points must be 'auto', 'model' or 'neutral', got {mode!r}")
@@ -224,6 +259,11 @@ class Tracker:
         # calibrated median detection error (canonical px) per landmark: rel = 1 / (1 + e^2)
         self._det_err_canon = float(np.median(np.sqrt(np.maximum(1.0 / np.clip(rel, 1e-6, 1.0)
                                                                  - 1.0, 0.0))))
+        sigma = getattr(detectors, "landmark_sigma_", None)
+        self._noise_w = np.ones(surface.n_landmarks)
+        if self.config.noise_weights and sigma is not None:
+            sigma = np.asarray(sigma, float)
+            self._noise_w = (np.median(sigma) / sigma) ** 2
         self.reset()
 
     def reset(self) -> None:
@@ -289,7 +329,7 @@ class Tracker:
         rel = (np.asarray(getattr(self.detectors, "reliability_", np.ones(n)), float)
                if cfg.use_reliability else np.ones(n))
         n_iter = 0
-        yaw = rotation_to_euler(R)[0]
+        yaw, pitch = rotation_to_euler(R)[:2]
         search_radius = cfg.search_radius
         if search_radius is None:
             search_radius = max(1, int(round(cfg.search_scale * self.detectors.train_radius)))
@@ -298,6 +338,7 @@ class Tracker:
             tic = time.perf_counter()
             vis = visibility_weights(self.surface.normals, S, R, t)
             det = self.detectors.detect(gray, u, search_radius=search_radius, yaw_deg=yaw,
+                                        pitch_deg=pitch if cfg.pose_bias else None,
                                         prior_sigma=cfg.prior_sigma, weights=vis * rel + 1e-3)
             if cfg.use_reliability:
                 det.points = u + rel[:, None] * (det.points - u)
@@ -305,7 +346,7 @@ class Tracker:
             if cfg.use_lids and getattr(self.detectors, "lid_weights_", None) is not None:
                 lids = lid_indices()
                 det.points = predict_lids(self.detectors, gray, u, det.points,
-                                          weights=vis + 1e-3)
+                                          weights=vis + 1e-3, yaw_deg=yaw, pitch_deg=pitch)
             self._add_time("detect", time.perf_counter() - tic)
             tic = time.perf_counter()
             bp = self.surface.backproject(det.points, R, t, self.K, reference=S)
@@ -318,7 +359,7 @@ class Tracker:
             S = S0 + X_hat
             self._add_time("prior", time.perf_counter() - tic)
             tic = time.perf_counter()
-            w = vis * rel * np.maximum(det.confidence, 0.05)
+            w = vis * rel * np.maximum(det.confidence, 0.05) * self._noise_w
             if lids is not None:
                 w[lids] *= cfg.lid_pose_weight
             # Eq. 10 with P_i = S0 + X^_i. Because X~ is the back-projection under the current
@@ -346,7 +387,7 @@ class Tracker:
             self._add_time("pose", time.perf_counter() - tic)
             moved = float(np.max(np.linalg.norm(u_new - u, axis=1)))
             u = u_new
-            yaw = rotation_to_euler(R)[0]
+            yaw, pitch = rotation_to_euler(R)[:2]
             if moved < cfg.converge_px:
                 break
         vis = visibility_weights(self.surface.normals, S, R, t)
@@ -373,7 +414,10 @@ class Tracker:
         return FrameResult(
             index=idx, success=True, confidence=conf, R=R, t=t, landmarks_2d=u,
             landmarks_3d_camera=S @ R.T + t, shape_head=S, posterior=vec(inf.posterior),
-            L=vec(inf.L), L_scaled=vec(inf.L_scaled), visible=vis > 0, n_iter=n_iter, mode=mode,
+            L=vec(inf.L), L_scaled=vec(inf.L_scaled),
+            activation=vec(getattr(inf, "activation", None) if hasattr(inf, "activation")
+                           else np.asarray(inf.posterior, float) * np.asarray(inf.L_scaled, float)),
+            visible=vis > 0, n_iter=n_iter, mode=mode,
         )
 
     def noise_for(self, t: np.ndarray, canonical_scale: float) -> float | None:
