@@ -81,21 +81,25 @@ Fast single-point solver
 The traversal (Algorithms 1 and 2) asks for ``dim = 1`` at one point at a time:
 only the two smallest eigenpairs of ``T`` matter (tangent and saliency). With
 1-D voters the vote of voter ``j`` is ``(w0 + w1) I - W_j``, ``W_j`` positive
-semi-definite of rank 2 in ``span(v_j, e_j)``, so ``T = a I - F^T F`` with ``F``
-(2m x D) built from the gathered ``[v_j, e_j]`` by one batched 2 x 2 mixing
-(per-voter Cholesky factors). ``solver="fast"`` (the default) finds the two
-largest eigenpairs of ``F^T F`` by subspace iteration applied through ``F``
-(never forming a Gram or ``D x D`` matrix), started from the nearest sample's
-oriented-pass tangent and the weighted sum of the voters' unit normals. On a
-sampled manifold the spectrum of ``F^T F`` is ``mu_1 ~ a``, ``mu_2 ~ a/2``, then a
-noise cluster ``~ a/40``, so each iteration divides the error by ~20 and two or
-three suffice. It stops when the block residual is below ``1e-4`` times the
-eigen-gap ``mu_1 - mu_2`` (the saliency): the tangent is then within ~1e-4 rad
-of the exact eigenvector and the saliency within ~1e-8 (relative), and falls
-back to the exact solve if not converged after ``_FAST_MAX_ITER`` steps.
-``solver="exact"`` keeps the LAPACK path. The query path is numpy-only with the
-fast solver and brute-force search (scipy is imported lazily for ``fit``, the
-KD-tree and the exact solver's LAPACK calls, with numpy fallbacks for the latter).
+semi-definite of rank 2 in ``span(v_j, e_j)``: ``T = a I - R^T K R`` with ``R``
+(2m, D) the gathered rows ``[v_j; e_j]`` and ``K`` block-diagonal (2 x 2 blocks
+from the per-voter vote algebra, computed on length-``m`` arrays). ``solver="fast"``
+(the default) finds the two largest eigenpairs of ``W = R^T K R`` by subspace
+iteration applied through ``R`` (never forming a Gram or ``D x D`` matrix),
+started from the nearest sample's oriented-pass tangent and the weighted sum of
+the voters' unit normals. On a sampled manifold the spectrum of ``W`` is
+``mu_1 ~ a``, ``mu_2 ~ a/2``, then a noise cluster ``~ a/40``, so each step divides
+the subspace error by ~30 (median on a noisy curve in R^126: 5e-2, 1e-3, 4e-5
+after 0, 1, 2 steps). Rayleigh-Ritz from step 2 on; it stops when the block
+residual is below ``3e-4`` times the eigen-gap ``mu_1 - mu_2`` (the saliency):
+the tangent is then within ~3e-4 rad (0.02 degrees) of the exact eigenvector and
+the saliency within ~1e-7 (relative), and falls back to the exact solve if not
+converged after ``_FAST_MAX_ITER`` steps. ``solver="exact"`` keeps the LAPACK path.
+The per-call cost is dominated by call overhead (a few microseconds per numpy
+call): the products go through scipy's BLAS (``scipy.linalg.blas.dgemm``), whose
+call overhead at these sizes is a third of numpy's ``matmul``, with a numpy
+fallback; without scipy the query path is numpy-only (stock Blender; scipy is
+imported lazily for ``fit``, the KD-tree, BLAS and the exact solver's LAPACK calls).
 
 References
 ----------
@@ -115,8 +119,9 @@ import numpy as np
 
 from facemanifold.errors import InputError, NotFittedError
 
-# scipy is imported lazily (fit, KD-tree search, the exact solver's LAPACK calls): the
-# query path with the fast solver and brute-force search is numpy-only (stock Blender).
+# scipy is imported lazily (fit, KD-tree search, BLAS, the exact solver's LAPACK calls):
+# without it the query path with the fast solver and brute-force search is numpy-only
+# (stock Blender).
 
 __all__ = ["TensorVoting", "TensorVotingQuery", "tensor_voting"]
 
@@ -131,7 +136,7 @@ _BRUTE_FORCE_MAX = 4000  # samples up to which queries find voters by brute forc
 _GEMM_SERIAL_MAX = 65536 * 4  # m n k below which OpenBLAS runs a dgemm on one thread
 _DENSE_MAX_DIM = 24  # fast solver: form and decompose the D x D tensor up to this D
 _FAST_TOL = 3e-4  # fast solver: block residual / eigen-gap at convergence
-_FAST_MAX_ITER = 6  # fast solver: subspace iterations before the exact fallback
+_FAST_MAX_ITER = 6  # fast solver: subspace steps (+ 1) before the exact fallback
 _SIN_45 = math.sqrt(0.5)  # curved votes for theta <= 45 degrees
 _SOLVERS = ("fast", "exact")
 
@@ -349,8 +354,8 @@ class TensorVoting:
             runs a two-vector subspace iteration on the two smallest eigenpairs,
             applied through the vote factors and warm-started from the nearest
             sample's tangent, and falls back to "exact" if it has not converged in
-            a few steps. It agrees with "exact" to about 1e-4 rad in the tangent
-            and 1e-8 in relative saliency (module docstring).
+            a few steps. It agrees with "exact" to about 3e-4 rad in the tangent
+            and 1e-7 in relative saliency (module docstring).
 
         Returns
         -------
@@ -707,11 +712,10 @@ class TensorVoting:
         w1 = w[1]
         df = ex[1]
         df *= w1
-        df *= oriented & (s <= _SIN_45)
+        df *= s <= _SIN_45  # (s <= _TANGENT_TOL: nhat is dropped, and DF S^2 < 4e-12 DF)
         # B = w1 I + w0 [s^2, s cp; s cp, cp^2] - DF [C^2, -C S; -C S, S^2], C = cos(2 theta),
         # S = sin(2 theta) sign(p) = 2 s cp (c = C nhat - S e in the [nhat, e] basis).
-        C = 2.0 * u
-        C -= 1.0  # -1 at l = 0, which drops w0 from B11
+        C = u - s2  # = 2 u - 1; -1 at l = 0, which drops w0 from B11
         S = s * cp
         S *= 2.0
         cs = np.empty((2, m))
@@ -790,12 +794,12 @@ class TensorVoting:
         r, n_dim = F.shape
         if r >= n_dim or q > r:
             return None
-        gram = F @ F.T
         lapack = _lapack()
         if lapack is None:
-            mu, z = np.linalg.eigh(gram)
+            mu, z = np.linalg.eigh(F @ F.T)
             mu, z = mu[r - q :], z[:, r - q :]
-        else:
+        else:  # scipy: upper triangle of F F^T (dsyrk), top q eigenpairs (dsyevr)
+            gram = _blas().dsyrk(1.0, F.T, trans=1)
             mu, z, _, _, info = lapack.dsyevr(
                 gram, compute_v=1, range="I", il=r - q + 1, iu=r, overwrite_a=1
             )
@@ -805,7 +809,8 @@ class TensorVoting:
         mu = mu[::-1]  # descending: T's eigenvalues a - mu ascending
         if not mu[n_vec - 1] > 1e-9 * max(a, 1e-300):
             return None
-        vectors = F.T @ z[:, ::-1][:, :n_vec]
+        z = z[:, ::-1][:, :n_vec]
+        vectors = F.T @ z if lapack is None else _blas().dgemm(1.0, F.T, z)
         vectors /= np.sqrt(np.einsum("dk,dk->k", vectors, vectors))
         return a - np.maximum(mu, 0.0), vectors
 

@@ -348,13 +348,52 @@ def test_query_without_scipy_lapack(monkeypatch):
         assert_same_subspace(a, b, atol=1e-8)
 
 
+def test_fast_query_without_scipy_blas(monkeypatch):
+    """numpy-only fast path (search by einsum, products by matmul): same answers."""
+    rng = np.random.default_rng(5)
+    X, _ = curve_in_high_dim(rng, 200, 126, noise=0.002)
+    tv = TensorVoting().fit(X)
+    normals = rng.normal(size=(20, 126))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    Y = np.vstack([X[:5], X[20:40] + 0.2 * tv.sigma_ * normals])
+    with_blas = [tv.query(y, dim=1) for y in Y]
+    module = sys.modules["facemanifold.tensor_voting"]
+    monkeypatch.setattr(module, "_blas", lambda: None)
+    monkeypatch.setattr(module, "_lapack", lambda: None)
+    for y, a in zip(Y, with_blas):
+        b = tv.query(y, dim=1)
+        assert np.array_equal(a.n_voters, b.n_voters)
+        np.testing.assert_allclose(b.eigenvalues, a.eigenvalues, rtol=1e-9)
+        assert_same_subspace(a.tangents[0], b.tangents[0], atol=1e-8)
+
+
+def test_subspace_iteration_past_the_first_check():
+    """A tolerance the first Rayleigh-Ritz check misses: re-orthonormalised steps converge."""
+    module = sys.modules["facemanifold.tensor_voting"]
+    rng = np.random.default_rng(8)
+    X, _ = curve_in_high_dim(rng, 200, 126, noise=0.002)
+    tv = TensorVoting().fit(X)
+    y = X[50] + 0.2 * tv.sigma_ * rng.normal(size=126) / np.sqrt(126)
+    vid, near = tv._search(y)
+    R, K, a, coef = tv._kernel_dim1(y, vid)
+    W = R.T @ K @ R
+    mu, vec = np.linalg.eigh(W)
+    first = tv._sample_tangents[near, :, 0]
+    second = coef @ R
+    assert module._top_two(R, K, first, second, tol=1e-12, max_iter=2) is None
+    mu1, mu2, u = module._top_two(R, K, first, second, tol=1e-7, max_iter=20)
+    np.testing.assert_allclose([mu1, mu2], mu[::-1][:2], rtol=1e-10)
+    np.testing.assert_allclose(abs(u @ vec[:, -1]), 1.0, atol=1e-12)
+    np.testing.assert_allclose(u @ u, 1.0, atol=1e-12)
+
+
 def test_module_imports_without_scipy():
     import subprocess
 
     code = (
         "import sys; sys.modules['scipy'] = None\n"
         "import facemanifold.tensor_voting as tv\n"
-        "assert tv._lapack() is None\n"
+        "assert tv._lapack() is None and tv._blas() is None\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
 
