@@ -827,14 +827,11 @@ class TensorVoting:
             blas = _blas()
             second = coef @ R if blas is None else blas.dgemv(1.0, R.T, coef)
         else:
-            U, blocks, a = self._votes(y, vid)
-            lam, vec = np.linalg.eigh(-blocks)  # -S = F^T F per voter
-            roots = np.sqrt(np.maximum(lam, 0.0))
+            R, blocks, a = self._votes(y, vid)  # T = a I + R^T S R, S block-diagonal
             m, width, _ = blocks.shape
-            R = np.matmul((vec * roots[:, None, :]).transpose(0, 2, 1), U.reshape(m, width, -1))
-            R = R.reshape(m * width, -1)
-            K = None  # W = R^T R
-            second = -blocks[:, 0, 0] @ U[::width]  # weighted unit offsets
+            K = np.zeros((m * width, m * width))  # -S
+            np.negative(blocks, out=np.einsum("jajb->jab", K.reshape(m, width, m, width)))
+            second = -blocks[:, 0, 0] @ R[::width]  # weighted unit offsets
         n_dim = R.shape[1]
         if n_dim <= _DENSE_MAX_DIM:
             KR = R if K is None else K @ R
