@@ -42,8 +42,9 @@ QUALITY = {
     # samples, denoise, light bounces (max, diffuse, glossy), skin pore bump
     # (face_materials.set_skin_bump: "finite" = the material's Bump node as built, "analytic" =
     # the same normal from the exact gradient, "none")
-    # preview: 1 spp; the sub-pixel pore bump changes a 640x480 frame by about an eighth of the
-    # 1-spp noise (face pixels: mean |diff| 1.2 vs 9.9 between two noise seeds) and costs ~20%
+    # preview: 1 spp; the sub-pixel pore bump costs ~20% and changes a 640x480 frame well within
+    # the 1-spp noise (face pixels: mean |diff| 4.7 vs 19.3 between two noise seeds; 1.0 vs 2.4
+    # after a 3-pixel blur; without it the face is 0.9 grey levels brighter on average)
     "preview": {"samples": 1, "denoise": False, "bounces": (2, 1, 1), "skin_bump": "none"},
     # The procedural skin shader dominates (~0.13 s per sample at 640x480 on 2 cores; bounces
     # barely matter). 5 spp, no denoiser: OIDN wipes out the skin's fine albedo texture that
@@ -118,9 +119,10 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool, keep_frames: bool 
     q = QUALITY[quality]
     c.samples = MARKER_SAMPLES if markers else (spec.samples or q["samples"])
     c.use_adaptive_sampling = False
-    # two area lights and a dim world: the light tree only adds traversal cost (~5% per sample);
-    # without it the same lights are sampled by power (different noise, same expected image)
-    c.use_light_tree = False
+    # keep Cycles' light tree (the default): turning it off saves ~5% per sample, but then
+    # lights are picked by power, not by orientation: at 1 spp the face gets far noisier and, in
+    # the 8-bit frame, ~15 grey levels darker on average (measured on scenes/test.toml)
+    c.use_light_tree = True
     c.use_denoising = bool(q["denoise"]) and not markers
     if c.use_denoising:  # the default OIDN settings add ~3 s per frame
         c.denoiser = "OPENIMAGEDENOISE"
