@@ -315,6 +315,7 @@ class TensorVoting:
         self.dimensions_ = dims
         self.saliency_ = _gap(eigenvalues, dims)
         self._sample_tangents = tangents
+        self._tangent0 = np.ascontiguousarray(tangents[:, :, 0])  # fast solver's start
         return self
 
     def tangents_at_samples(self, dim: int | None = None) -> np.ndarray:
@@ -840,7 +841,7 @@ class TensorVoting:
             if q > n_dim:
                 values = np.concatenate([values, np.full(q - n_dim, values[-1])])
             return values, vecs[:, ::-1][:, :n_vec]
-        result = _top_two(R, K, self._sample_tangents[nearest, :, 0], second)
+        result = _top_two(R, K, self._tangent0[nearest], second)
         if result is None:
             return None
         mu1, mu2, vector = result
