@@ -459,7 +459,7 @@ class TensorVoting:
         if blas is None:
             d2 = self._sq_norms - 2.0 * np.einsum("nd,d->n", self.X_, y)
         else:
-            d2 = blas.dgemm(-2.0, self.X_.T, y[:, None], trans_a=1).ravel()
+            d2 = blas.dgemm(-2.0, self.X_.T, y[:, None], 0.0, None, 1).ravel()  # trans_a
             d2 += self._sq_norms
         upper2 = upper * upper - float(y @ y)
         if k < d2.size:
@@ -708,7 +708,7 @@ class TensorVoting:
         np.exp(ex, out=ex)
         w = self._gT.take(vid, axis=1)
         w *= ex[0]  # (2, m): [w0, w1], the flat decay of components 0, 1
-        a = float(w.sum())
+        a = float(np.add.reduce(w, None))
         w0 = w[0]
         w1 = w[1]
         df = ex[1]
@@ -771,17 +771,17 @@ class TensorVoting:
         Kbig = np.zeros((2 * m, 2 * m))
         K = np.einsum("jajb->jab", Kbig.reshape(m, 2, m, 2))  # writable view: the blocks
         start = np.empty((m, 2))
-        c = np.multiply(bd[0], inv_vn, out=start[:, 0])  # B00 inv_vn
-        pc = np.multiply(p, c, out=start[:, 1])
-        np.multiply(c, inv_vn, out=K[:, 0, 0])
-        d = b01 - pc
-        np.multiply(d, inv_vn, out=K[:, 0, 1])
-        K[:, 1, 0] = K[:, 0, 1]
-        d += b01
-        d *= p
-        d *= inv_vn
-        np.subtract(bd[1], d, out=K[:, 1, 1])
-        np.negative(pc, out=pc)
+        # K = [[i^2 B00, i (B01 - p i B00)], [., B11 - 2 p i B01 + p^2 i^2 B00]], i = inv_vn
+        c = np.multiply(bd[0], inv_vn, out=start[:, 0])  # i B00
+        k00 = np.multiply(c, inv_vn, out=K[:, 0, 0])
+        e = b01 * inv_vn  # i B01
+        k01 = np.subtract(e, p * k00, out=K[:, 0, 1])
+        K[:, 1, 0] = k01
+        e += k01  # i (2 B01 - p i B00)
+        e *= p
+        np.subtract(bd[1], e, out=K[:, 1, 1])
+        np.multiply(p, c, out=start[:, 1])
+        np.negative(start[:, 1], out=start[:, 1])  # start: [i B00, -p i B00] on [v_j, e_j]
         return buf.reshape(2 * m, y.size), Kbig, a, start.reshape(2 * m)
 
     def _receive_factored(self, y, vid, q, n_vec):
@@ -935,14 +935,16 @@ def _top_two(R, K, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
         RT = R.T  # Fortran-ordered (D, r): no copies below
         KT = None if K is None else K.T  # = K, Fortran-ordered
 
+        # Positional arguments (alpha, a, b, beta, c, trans_a, trans_b, overwrite_c):
+        # keyword parsing costs about as much as a small product here.
         def apply(src, dst):  # dst = src W
-            Z = gemm(1.0, RT, src.T, trans_a=1)  # R src^T, (r, 2)
+            Z = gemm(1.0, RT, src.T, 0.0, None, 1)  # R src^T, (r, 2)
             if KT is not None:
                 Z = gemm(1.0, KT, Z)
-            gemm(1.0, RT, Z, c=dst.T, overwrite_c=1)
+            gemm(1.0, RT, Z, 0.0, dst.T, 0, 0, 1)
 
         def gram():
-            return gemm(1.0, buf.T, buf.T, trans_a=1).ravel().tolist()
+            return gemm(1.0, buf.T, buf.T, 0.0, None, 1).ravel().tolist()
     else:
 
         def apply(src, dst):
