@@ -539,7 +539,7 @@ class TensorVoting:
                     vals[:, :kt] > 0, 1.0 / np.sqrt(np.maximum(vals[:, :kt], 1e-300)), 0.0
                 )
                 top[sl, :, :kt] = (
-                    np.einsum("bmd,bmk->bdk", rows_b, vecs[:, :, :kt]) * scale[:, None, :]
+                    np.matmul(rows_b.transpose(0, 2, 1), vecs[:, :, :kt]) * scale[:, None, :]
                 )
             else:
                 cov = rows_b.transpose(0, 2, 1) @ rows_b
