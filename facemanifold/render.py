@@ -58,7 +58,8 @@ def _child_env() -> dict:
 def render_scene(spec_path: str | os.PathLike, out: str | os.PathLike, *,
                  quality: str | None = None, gt_only: bool = False, frames_png: bool = False,
                  markers: bool = False, max_frames: int | None = None,
-                 progress: bool = True, python: str | None = None) -> RenderResult:
+                 progress: bool = True, python: str | None = None,
+                 full_frames: bool = False) -> RenderResult:
     """Render ``spec_path`` into ``out`` (see README: groundtruth.json format).
 
     Parameters
@@ -69,6 +70,8 @@ def render_scene(spec_path: str | os.PathLike, out: str | os.PathLike, *,
     frames_png : also keep every frame as ``out/frames/NNNNN.png``.
     markers : test mode: render only small emissive spheres at the landmarks.
     max_frames : render only the first ``max_frames`` frames (benchmarks, smoke runs).
+    full_frames : path trace every pixel instead of a border around the geometry composited
+        onto a once-rendered background (the same image, slower; for checks).
 
     Raises
     ------
@@ -105,6 +108,8 @@ def render_scene(spec_path: str | os.PathLike, out: str | os.PathLike, *,
         cmd.append("--markers")
     if max_frames is not None:
         cmd += ["--max-frames", str(max_frames)]
+    if full_frames:
+        cmd.append("--full-frames")
     try:
         error = _run_child(cmd, n_frames, progress, desc=f"render {spec.name}")
         if error is not None:

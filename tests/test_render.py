@@ -210,6 +210,51 @@ def test_visibility_self_occlusion_and_occluder(blender_home, tmp_path):
     assert gt.visible[1].sum() < 42 and gt.visible[2].sum() < 42
 
 
+@pytest.mark.blender
+def test_border_render_is_identical_to_full_frames(blender_home, tmp_path):
+    """Path tracing only a rectangle around the geometry, composited onto the once-rendered
+    world, gives the full render's pixels exactly (head motion, an occluder entering, partly
+    off-screen and close to the camera)."""
+    import cv2
+
+    spec = _spec(tmp_path, "border", """
+        frames = 4
+        seed = 3
+        [camera]
+        resolution = [160, 120]
+        [[pose]]
+        frame = 0
+        [[pose]]
+        frame = 3
+        yaw = 30
+        pitch = 10
+        translation_mm = [40, 20, -100]
+        [occluder]
+        shape = "ellipsoid"
+        size_mm = [60, 90, 60]
+        [[occluder.keys]]
+        frame = 0
+        position_mm = [-400, 0, 600]
+        [[occluder.keys]]
+        frame = 2
+        position_mm = [-60, 0, 450]
+        [[occluder.keys]]
+        frame = 3
+        position_mm = [-95, 40, 150]
+        """)
+    runs = {}
+    for name, full in (("border", False), ("full", True)):
+        res = render_scene(spec, tmp_path / name, frames_png=True, full_frames=full, progress=False)
+        runs[name] = res.info
+    assert runs["full"]["rendered_pixel_share"] == 1.0 and not runs["full"]["border_render"]
+    assert runs["border"]["border_render"] and runs["border"]["rendered_pixel_share"] < 0.9
+    for f in range(4):
+        a = cv2.imread(str(tmp_path / "border" / "frames" / f"{f:05d}.png"))
+        b = cv2.imread(str(tmp_path / "full" / "frames" / f"{f:05d}.png"))
+        assert a is not None and a.shape == (120, 160, 3)
+        np.testing.assert_array_equal(a, b, err_msg=f"frame {f}")
+
+
 def _write_imported_face(folder: Path, quick_out: Path, texture: str | None = None,
                          garbage: bool = False) -> Path:
     """An imported face: the built-in neutral mesh from a render's face.ply, its 68 iBUG

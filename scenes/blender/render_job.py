@@ -473,6 +473,95 @@ def _skin_world_landmarks_m(rig, depsgraph) -> np.ndarray:
     return co @ M[:3, :3].T + M[:3, 3]
 
 
+# --------------------------------------------------------------------------- border render
+# Only the pixels near the geometry are path traced: the rest of the frame shows the uniform
+# world, whose 8-bit values (dither included) are the same in every frame. A background-only
+# frame is rendered once; each frame renders a border rectangle around the projected geometry
+# and is composited onto it. Cycles samples a pixel the same way with or without a border, so
+# the result is byte-identical to a full render (tests/test_render.py checks it).
+
+#: pixels of margin around the projected vertices (the Gaussian pixel filter reaches ~1 px)
+BORDER_MARGIN_PX = 6
+#: above this share of the frame a border saves nothing worth the compositing
+BORDER_MAX_SHARE = 0.8
+
+
+def border_rect(verts_cam: np.ndarray, K: np.ndarray, width: int, height: int,
+                margin_px: int = BORDER_MARGIN_PX):
+    """(col0, col1, row0, row1) inclusive pixel rectangle (OpenCV rows, top first) holding every
+    pixel the vertices can touch, or None when a full render is needed (a vertex at or behind
+    the camera plane, nothing on screen, or a rectangle covering most of the frame)."""
+    V = np.asarray(verts_cam, dtype=float)
+    if len(V) == 0:
+        return None
+    z = V[:, 2]
+    if z.min() <= 1e-6:
+        return None
+    u = K[0, 0] * V[:, 0] / z + K[0, 1] * V[:, 1] / z + K[0, 2]
+    v = K[1, 1] * V[:, 1] / z + K[1, 2]
+    c0 = max(0, int(np.floor(u.min() + 0.5)) - margin_px)
+    c1 = min(width - 1, int(np.floor(u.max() + 0.5)) + margin_px)
+    r0 = max(0, int(np.floor(v.min() + 0.5)) - margin_px)
+    r1 = min(height - 1, int(np.floor(v.max() + 0.5)) + margin_px)
+    if c0 > c1 or r0 > r1 or (c1 - c0 + 1) * (r1 - r0 + 1) > BORDER_MAX_SHARE * width * height:
+        return None
+    return c0, c1, r0, r1
+
+
+def set_border(scene, rect) -> None:
+    """Blender's render border for ``rect`` (None: the full frame), one pixel wider on each
+    side than asked so that rounding of the fractions never loses a pixel."""
+    r = scene.render
+    if rect is None:
+        r.use_border = False
+        return
+    W, H = r.resolution_x, r.resolution_y
+    c0, c1, r0, r1 = rect
+    r.use_border = True
+    r.use_crop_to_border = False
+    r.border_min_x = max(0.0, (c0 - 1) / W)
+    r.border_max_x = min(1.0, (c1 + 2) / W)
+    r.border_min_y = max(0.0, (H - 1 - r1 - 1) / H)  # Blender counts rows from the bottom
+    r.border_max_y = min(1.0, (H - 1 - r0 + 2) / H)
+
+
+def render_background(scene, objects, path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 BGR frame of the scene without ``objects`` (the world as every frame shows
+    it where no geometry is)."""
+    import bpy
+    import cv2
+
+    hidden = [(ob, ob.hide_render) for ob in objects if ob is not None]
+    for ob, _ in hidden:
+        ob.hide_render = True
+    set_border(scene, None)
+    try:
+        scene.render.filepath = str(path)
+        bpy.ops.render.render(write_still=True)
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    finally:
+        for ob, was in hidden:
+            ob.hide_render = was
+        path.unlink(missing_ok=True)
+    if img is None:
+        raise RuntimeError(f"cannot read the background frame {path}")
+    return img
+
+
+def composite_border(path: Path, background: np.ndarray, rect, compression: int) -> None:
+    """Replace everything outside ``rect`` in the PNG at ``path`` by ``background``."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None or img.shape != background.shape:
+        raise RuntimeError(f"border render {path}: cannot read it back")
+    c0, c1, r0, r1 = rect
+    out = background.copy()
+    out[r0:r1 + 1, c0:c1 + 1] = img[r0:r1 + 1, c0:c1 + 1]
+    if not cv2.imwrite(str(path), out, [cv2.IMWRITE_PNG_COMPRESSION, compression]):
+        raise RuntimeError(f"cannot write {path}")
+
+
 # --------------------------------------------------------------------------- main job
 
 
@@ -519,8 +608,13 @@ def run_job(args) -> None:
     neutral = np.asarray(rig.landmarks_head_mm(depsgraph), dtype=float)
 
     frames_dir = out / "frames"
+    background = None
     if render:
         frames_dir.mkdir(exist_ok=True)
+        if not args.markers and not args.full_frames:
+            background = render_background(scene, [*rig.objects, occluder, *markers],
+                                           frames_dir / "background.png")
+    border_px = 0  # rendered pixels (a full frame counts W x H)
     L2, L3c, L3h, VIS = [], [], [], []
     t_gt = t_render = 0.0
     occ_geom = OccluderGeometry(list(rig.objects) + [occluder])
@@ -565,8 +659,18 @@ def run_job(args) -> None:
         t_gt += t1 - t0
         if render:
             c1 = time.process_time()
+            rect = None
+            if background is not None:
+                rect = border_rect(V_occ, K, spec.camera.width, spec.camera.height)
+                set_border(scene, rect)
             scene.render.filepath = str(frames_dir / f"{f:05d}.png")
             bpy.ops.render.render(write_still=True)
+            if rect is not None:
+                composite_border(frames_dir / f"{f:05d}.png", background, rect,
+                                 1 if args.frames_png else 0)
+                border_px += (rect[1] - rect[0] + 1) * (rect[3] - rect[2] + 1)
+            else:
+                border_px += spec.camera.width * spec.camera.height
             render_times.append(time.perf_counter() - t1)
             render_cpu.append(time.process_time() - c1)
             t_render += render_times[-1]
@@ -655,6 +759,10 @@ def run_job(args) -> None:
             "video_encode": t_video,
             "total": time.perf_counter() - t_start,
         },
+        "border_render": background is not None,
+        # share of the frames' pixels that were path traced (1.0 without the border render)
+        "rendered_pixel_share": (border_px / (n_frames * spec.camera.width * spec.camera.height)
+                                 if render else None),
         "self_check_max_mm": self_check_mm,
         "visibility_raycast_disagreements": vis_disagree,  # numpy test vs scene.ray_cast, 2 frames
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -693,6 +801,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                    help="test mode: render only small emissive spheres at the landmarks")
     p.add_argument("--marker-radius-mm", type=float, default=1.0)
     p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--full-frames", action="store_true",
+                   help="path trace every pixel (no border render around the geometry; same image)")
     return p.parse_args(argv)
 
 
