@@ -35,6 +35,7 @@ def _idle_estimate(info: dict) -> float:
 
 def run(n_eval: int = 5, n_preview: int = 8) -> list[dict]:
     rows, peaks = [], []
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="bench_render_") as tmp:
         tmp = Path(tmp)
         ev = render_scene(TEST_SPEC, tmp / "eval", quality="eval", max_frames=n_eval, progress=False).info
@@ -65,7 +66,15 @@ def run(n_eval: int = 5, n_preview: int = 8) -> list[dict]:
          "target": None},
         {"name": "video encode per frame (eval run)",
          "value": round(ev["timings_s"]["video_encode"] / ev["frames"], 4), "unit": "s", "target": None},
+        {"name": "eval CPU s/frame (all threads)", "value": round(_per_frame(ev, "render_frames_cpu"), 3),
+         "unit": "s", "target": None},
+        {"name": "preview CPU s/frame (all threads)", "value": round(_per_frame(pv, "render_frames_cpu"), 3),
+         "unit": "s", "target": None},
+        {"name": "share of pixels path traced (border render)",
+         "value": round(pv.get("rendered_pixel_share") or 1.0, 3), "unit": "", "target": None},
         {"name": "child peak memory (ru_maxrss)", "value": round(max(peaks)), "unit": "MB", "target": None},
+        {"name": "machine load average (1 min) at the start", "value": round(load0, 2), "unit": "",
+         "target": None},
         {"name": "machine load average (1 min) at the end", "value": round(load, 2), "unit": "",
          "target": None},
     ]

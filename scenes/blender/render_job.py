@@ -548,6 +548,14 @@ def render_background(scene, objects, path: Path) -> np.ndarray:
     return img
 
 
+def _only_these_render(scene, objects) -> bool:
+    """True when ``objects`` (whose vertices bound the border) are all the geometry that renders:
+    anything else (an object a custom face module added) could move in front of the world."""
+    names = {ob.name for ob in objects}
+    return all(ob.name in names for ob in scene.objects
+               if ob.type not in ("CAMERA", "LIGHT", "ARMATURE", "EMPTY") and not ob.hide_render)
+
+
 def composite_border(path: Path, background: np.ndarray, rect, compression: int) -> None:
     """Replace everything outside ``rect`` in the PNG at ``path`` by ``background``."""
     import cv2
@@ -611,9 +619,9 @@ def run_job(args) -> None:
     background = None
     if render:
         frames_dir.mkdir(exist_ok=True)
-        if not args.markers and not args.full_frames:
-            background = render_background(scene, [*rig.objects, occluder, *markers],
-                                           frames_dir / "background.png")
+        moving = [ob for ob in [*rig.objects, occluder] if ob is not None]
+        if not args.markers and not args.full_frames and _only_these_render(scene, moving):
+            background = render_background(scene, moving, frames_dir / "background.png")
     border_px = 0  # rendered pixels (a full frame counts W x H)
     L2, L3c, L3h, VIS = [], [], [], []
     t_gt = t_render = 0.0
