@@ -94,7 +94,9 @@ after 0, 1, 2 steps). Rayleigh-Ritz from step 2 on; it stops when the block
 residual is below ``3e-4`` times the eigen-gap ``mu_1 - mu_2`` (the saliency):
 the tangent is then within ~3e-4 rad (0.02 degrees) of the exact eigenvector and
 the saliency within ~1e-7 (relative), and falls back to the exact solve if not
-converged after ``_FAST_MAX_ITER`` steps. ``solver="exact"`` keeps the LAPACK path.
+converged after ``_FAST_MAX_ITER`` steps. With few voters (``m <= 8``, sparse
+manifolds: ``mu_3 / mu_2 ~ 0.5``, slow iteration) the ``2m x 2m`` Gram matrix of the
+vote factors is decomposed instead (exact). ``solver="exact"`` keeps the LAPACK path.
 The per-call cost is dominated by call overhead (a few microseconds per numpy
 call): the products go through scipy's BLAS (``scipy.linalg.blas.dgemm``), whose
 call overhead at these sizes is a third of numpy's ``matmul``, with a numpy
@@ -136,6 +138,7 @@ _BRUTE_FORCE_MAX = 4000  # samples up to which queries find voters by brute forc
 _GEMM_SERIAL_MAX = 65536 * 4  # m n k below which OpenBLAS runs a dgemm on one thread
 _DENSE_MAX_DIM = 24  # fast solver: form and decompose the D x D tensor up to this D
 _FAST_TOL = 3e-4  # fast solver: block residual / eigen-gap at convergence
+_FAST_DIRECT_VOTERS = 8  # fast solver: up to this many 1-D voters, solve the 2m x 2m Gram
 _FAST_MAX_ITER = 6  # fast solver: subspace steps (+ 1) before the exact fallback
 _SIN_45 = math.sqrt(0.5)  # curved votes for theta <= 45 degrees
 _SOLVERS = ("fast", "exact")
@@ -393,8 +396,10 @@ class TensorVoting:
         if fast and m == 1:  # the traversal's call: as below, with less overhead
             y = Y[0]
             vid, near = self._search(y)
-            result = self._receive_fast(y, vid, near, q, n_vec) if vid.size else None
-            if result is not None:
+            if vid.size:
+                result = self._receive_fast(y, vid, near, q, n_vec)
+                if result is None:
+                    result = self._receive(y, vid, q, n_vec)
                 (low, high), vector = result
                 return TensorVotingQuery(
                     tangents=vector.reshape(1, n_dim, 1),
@@ -819,11 +824,14 @@ class TensorVoting:
         """``_receive`` for ``dim = 1`` (``q = 2``) by the fast solver.
 
         Subspace iteration on the two largest eigenpairs of ``W`` (``T = a I - W``)
-        started from the nearest sample's tangent and the votes' shared normal; for
-        ``D <= _DENSE_MAX_DIM`` the ``D x D`` tensor is decomposed instead. None
+        started from the nearest sample's tangent and the votes' shared normal; with
+        at most ``_FAST_DIRECT_VOTERS`` 1-D voters the exact ``2m x 2m`` Gram solve
+        (`_receive_factored`), for ``D <= _DENSE_MAX_DIM`` the ``D x D`` tensor. None
         when the iteration does not converge (the caller then solves exactly).
         """
         if self._all_dim1 or self._not_dim1.isdisjoint(vid.tolist()):
+            if vid.size <= _FAST_DIRECT_VOTERS and y.size > _DENSE_MAX_DIM:
+                return self._receive_factored(y, vid, q, n_vec)  # few voters: exact, cheaper
             R, K, a, coef = self._kernel_dim1(y, vid)
             blas = _blas()
             second = coef @ R if blas is None else blas.dgemv(1.0, R.T, coef)
