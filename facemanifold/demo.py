@@ -59,9 +59,9 @@ class DemoConfig:
     resolution: tuple[int, int] | None = None  # None: the specs' own (640x480)
     train_frames: int = 40  # per training sequence
     test_frames: int = 330
-    views_frames: int = 240
+    views_frames: int = 320
     heldout: bool = True
-    detector_frames: int = 300
+    detector_frames: int = 400
     noise_px: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
     repeats: int = 10
     per_expression: int = 20
@@ -132,20 +132,6 @@ def train_spec(expression: str, cfg: DemoConfig) -> str:
 
 
 #: Head motion for the combined quick training sequence and the detector sequence.
-_POSES = ((0, 0, 0), (-28, 6, -5), (0, -8, 4), (27, 5, 6), (12, 12, -8), (-15, -12, 8),
-          (25, -6, -4), (-26, 10, 3), (0, 0, 0))
-
-
-def _pose_keys(frames: int) -> list[dict]:
-    n = len(_POSES)
-    out = []
-    for i, (y, p, r) in enumerate(_POSES):
-        f = int(round(i * (frames - 1) / (n - 1)))
-        out.append({"frame": f, "yaw": y, "pitch": p, "roll": r,
-                    "translation_mm": [3.0 * ((i % 3) - 1), 2.0 * ((i % 2) - 0.5), 10.0 * (i % 2)]})
-    return out
-
-
 def combined_train_spec(cfg: DemoConfig) -> tuple[str, dict[str, list[int]]]:
     """The eight training specs, time-compressed to ``train_frames`` each and played one
     after another (frontal, like the training specs), and each expression's frame block
@@ -169,27 +155,48 @@ def combined_train_spec(cfg: DemoConfig) -> tuple[str, dict[str, list[int]]]:
     return _dump(_set_camera(doc, cfg)), blocks
 
 
+#: views sequence: head poses held in turn, each with an eye action during the hold (every
+#: action at both yaw extremes and at pitch up and down) and a face expression on the way to
+#: the next pose
+_VIEW_STOPS = (((-28, 5, -5), ("blink_left",), "joy"),
+               ((27, -5, 6), ("blink_right",), "surprise"),
+               ((-26, -10, 3), ("eyes_close",), "anger"),
+               ((25, 10, -4), ("blink_left",), "sadness"),
+               ((-28, 10, 8), ("blink_right",), "disgust"),
+               ((28, -10, -6), ("eyes_close",), "joy"),
+               ((12, 12, -8), ("joy", "blink_left"), "surprise"),
+               ((-15, -12, 8), ("surprise", "blink_right"), "anger"),
+               ((0, 0, 0), ("eyes_close",), "sadness"))
+
+
 def views_spec(cfg: DemoConfig) -> str:
-    """A head-motion sequence (yaw +-28 deg) with the expressions and, twice as often, the
-    eye actions, some mixed, for the detectors' view bins, the eyelid regressor and the
-    pose-bias correction (the training sequences are frontal: a lid regressor that never
-    saw a closed eye at 28 deg of yaw reads it open). Another seed; never the test sequence."""
+    """A head-motion sequence (yaw +-28, pitch +-12 deg) for the detectors' view bins, the
+    eyelid regressor and the pose-bias correction (the training sequences are frontal, and
+    a lid regressor that never saw a closed eye at 28 deg of yaw reads it open): the head
+    holds a pose while an eye action plays (every action at both yaw extremes, some mixed
+    with a face expression), then moves to the next pose while a face expression plays.
+    Another seed; never the test sequence."""
     base = _load(SCENES / "train" / "joy.toml")
     n = cfg.views_frames
-    seq = (("joy",), ("blink_right",), ("surprise",), ("blink_left",), ("anger",),
-           ("eyes_close",), ("sadness",), ("blink_right",), ("disgust",), ("blink_left",),
-           ("joy", "blink_left"), ("eyes_close",), ("surprise", "blink_right"))
+    seg = (n - 1) / len(_VIEW_STOPS)  # frames per stop: hold, then move
+    pose = [{"frame": 0, "yaw": 0, "pitch": 0, "roll": 0, "translation_mm": [0.0, 0.0, 0.0]}]
     keys = [{"frame": 0}]
-    step = max(2, (n - 2) // (2 * len(seq)))
-    f = 1
-    for group in seq:
-        if f + 2 * step >= n:
-            break
-        keys += [{"frame": f + step // 2, **{e: 1.0 for e in group}}, {"frame": f + step}]
-        f += 2 * step
+    for i, ((y, p, r), eye, face) in enumerate(_VIEW_STOPS):
+        t0 = i * seg
+        arrive, leave = int(round(t0 + 0.3 * seg)), int(round(t0 + 0.6 * seg))
+        tr = [3.0 * ((i % 3) - 1), 2.0 * ((i % 2) - 0.5), 10.0 * (i % 2)]
+        for f in (arrive, leave):
+            if f > pose[-1]["frame"]:
+                pose.append({"frame": f, "yaw": y, "pitch": p, "roll": r, "translation_mm": tr})
+        # eye action during the hold; face expression while moving on
+        events = ((int(round(t0 + 0.45 * seg)), int(round(t0 + 0.6 * seg)), eye),
+                  (int(round(t0 + 0.8 * seg)), int(round(t0 + seg)), (face,)))
+        for peak, stop, names in events:
+            if peak > keys[-1]["frame"] and stop > peak and stop <= n - 1:
+                keys += [{"frame": peak, **{e: 1.0 for e in names}}, {"frame": stop}]
     doc = {"name": "views", "fps": base["fps"], "frames": n, "seed": 11,
            "quality": cfg.quality, "face": base["face"], "camera": base["camera"],
-           "lighting": {"jitter": 0.05}, "pose": _pose_keys(n), "expressions": keys}
+           "lighting": {"jitter": 0.05}, "pose": pose, "expressions": keys}
     return _dump(_set_camera(doc, cfg))
 
 
@@ -546,6 +553,7 @@ class Demo:
             "trans_err_mm": g(trk, "translation_mm", "mean"),
             "expr_accuracy": ex.get("accuracy"),
             "L_pearson": ex.get("pearson_L", {}),
+            "activation_pearson": ex.get("pearson_activation", {}),
             "blink_f1": {eye: g(ex, "blink", eye, "f1") for eye in ("left", "right")},
             "fps": tj.get("tracking_fps"),
             "success_rate": trk.get("success_rate"),
@@ -629,10 +637,10 @@ def _targets(dim, den, trk, tj, cfg: DemoConfig, rec=None) -> list[dict]:
         add("Tracking", "expression recognised (frames with a clear expression)",
             None if acc is None else round(acc, 3), ">= 0.90",
             None if acc is None else acc >= 0.90)
-        for expr, r in (ex.get("pearson_L") or {}).items():
+        for expr, r in (ex.get("pearson_activation") or ex.get("pearson_L") or {}).items():
             if r is not None:  # None: the expression is absent from the test clip
-                add("Tracking", f"Pearson r of L vs activation: {expr}", round(r, 3), ">= 0.95",
-                    r >= 0.95)
+                add("Tracking", f"Pearson r, estimated vs true activation: {expr}", round(r, 3),
+                    ">= 0.95", r >= 0.95)
         for eye in ("left", "right"):
             f1 = (ex.get("blink", {}).get(eye) or {}).get("f1")
             if f1 is not None:

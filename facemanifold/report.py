@@ -299,15 +299,20 @@ def write_report(out_dir: str | os.PathLike, m: dict) -> Path:
     ev = out / "eval" / "tracking"
     parts.append(_figure(ev / "expressions_over_time.png",
                          "Like the paper's Figures 9-10: for each expression, the true activation "
-                         "(black), the tracker's probability that the face shows it (blue) and its "
-                         "estimated strength L (red dashed). Good: blue and red rise where black "
-                         "does."))
+                         "(black), the tracker's probability that the face shows it (blue), its "
+                         "coordinate L on that expression's manifold (red dashed) and the "
+                         "activation estimate (green: one face expression and one eye action at "
+                         "a time, each weighted by its probability). Good: green follows black."))
     lp = tr.get("L_pearson") or {}
-    if lp:
+    ap = tr.get("activation_pearson") or {}
+    if lp or ap:
         parts.append("<p>How well the estimated strength follows the true one (Pearson r, 1 = "
-                     "perfect):</p>")
-        parts.append(_table(["expression", "r"], [[html.escape(e), _fmt(v)] for e, v in lp.items()],
-                            {1}))
+                     "perfect): the activation estimate, and the raw manifold coordinate L (high "
+                     "on a blink manifold whenever both eyes close, so lower for the blinks):</p>")
+        names = list(ap or lp)
+        parts.append(_table(["expression", "r (activation)", "r (L)"],
+                            [[html.escape(e), _fmt(ap.get(e)), _fmt(lp.get(e))] for e in names],
+                            {1, 2}))
     parts.append(_figure(ev / "pose_over_time.png",
                          "Head yaw, pitch and roll: truth (black) and tracked (orange dashed)."))
     parts.append(_figure(ev / "errors_over_time.png",

@@ -62,10 +62,12 @@ class GroupedPrior:
     sweeps : face/eye backfitting rounds after the first eye-group pass (0: one pass each;
         each round costs two Algorithm-2 projections onto all manifolds)
     tol_mm : a round stops early when no coordinate of X_face moved by more than this
+    skip_mm : no rounds when the eye group's share stays below this everywhere (mm): two
+        Algorithm-2 passes instead of four on most frames
     """
 
     def __init__(self, model, *, eye_group=EYE_GROUP, sweeps: int = 1,
-                 tol_mm: float = 0.01) -> None:
+                 tol_mm: float = 0.01, skip_mm: float = 0.1) -> None:
         exprs = tuple(model.expressions)
         unknown = [e for e in eye_group if e not in exprs]
         if unknown:
@@ -77,6 +79,7 @@ class GroupedPrior:
         self.eye = np.array([e in eye_group for e in exprs])
         self.sweeps = int(sweeps)
         self.tol_mm = float(tol_mm)
+        self.skip_mm = float(skip_mm)
         self.L_max = np.array([model.L_max[e] for e in exprs], float)
 
     @property
@@ -98,14 +101,18 @@ class GroupedPrior:
         L, P = np.zeros(n), np.zeros(n)
         # start from the paper's estimate (eq. 11 on X), split by group: a lone expression
         # then lands in its own group at once instead of being shared out over the sweeps
-        _, P[face], L[face], post, X_face = self._pass(X, noise_mm, face)
+        X_face_on_X, P[face], L[face], post, X_face = self._pass(X, noise_mm, face)
         X_eye, P[eye], L[eye], _, _ = self._pass(X - X_face, noise_mm, eye)
-        for _ in range(self.sweeps):
-            X_prev = X_face
-            X_face, P[face], L[face], _, _ = self._pass(X - X_eye, noise_mm, face)
-            if np.max(np.abs(X_face - X_prev)) < self.tol_mm:
-                break  # the eye pass would see the same residual
-            X_eye, P[eye], L[eye], _, _ = self._pass(X - X_face, noise_mm, eye)
+        if np.max(np.abs(X_eye)) < self.skip_mm:
+            # no eye action: the face pass on X - X_eye is (to skip_mm) the one on X
+            X_face = X_face_on_X
+        else:
+            for _ in range(self.sweeps):
+                X_prev = X_face
+                X_face, P[face], L[face], _, _ = self._pass(X - X_eye, noise_mm, face)
+                if np.max(np.abs(X_face - X_prev)) < self.tol_mm:
+                    break  # the eye pass would see the same residual
+                X_eye, P[eye], L[eye], _, _ = self._pass(X - X_face, noise_mm, eye)
         Ls = L / self.L_max
         return GroupedInference(X_hat=X_face + X_eye, posterior=post, L=L, L_scaled=Ls,
                                 activation=P * Ls, group_posterior=P,
