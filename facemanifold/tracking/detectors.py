@@ -93,12 +93,16 @@ class Detections:
     """points : (n, 2) image pixels; confidence : (n,) in [0, 1] (detector response at the
     chosen position); canonical_scale : float (canonical pixels per image pixel);
     psr : (n,) peak-to-sidelobe ratio of the response over the search window (a flat or
-    noisy window gives ~2-3, a distinct landmark much more)."""
+    noisy window gives ~2-3, a distinct landmark much more); canonical : the smoothed
+    canonical image and warp : its (2, 3) image -> canonical similarity (reused by
+    :func:`predict_lids`)."""
 
     points: np.ndarray
     confidence: np.ndarray
     canonical_scale: float
     psr: np.ndarray | None = None
+    canonical: np.ndarray | None = None
+    warp: np.ndarray | None = None
 
 
 class LandmarkDetectors:
@@ -404,7 +408,7 @@ class LandmarkDetectors:
         if bias is not None and pitch_deg is not None:
             out = out - bias @ pose_features(yaw_deg, pitch_deg)
         return Detections(points=apply_affine(Minv, out), confidence=conf, canonical_scale=scale,
-                          psr=psr)
+                          psr=psr, canonical=canon, warp=M)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike) -> None:
@@ -764,7 +768,8 @@ def fit_lids(det: LandmarkDetectors, images, landmarks_2d: np.ndarray, *, n_jitt
 
 def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarray,
                  points: np.ndarray, weights: np.ndarray | None = None, *,
-                 yaw_deg: float | None = None, pitch_deg: float | None = None) -> np.ndarray:
+                 yaw_deg: float | None = None, pitch_deg: float | None = None,
+                 canonical: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Return ``points`` with the upper-lid landmarks placed by the lid regressor.
 
     ``predicted`` (the current estimate) sets the canonical warp; the eye corners are taken
@@ -774,11 +779,14 @@ def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarra
     W = getattr(det, "lid_weights_", None)
     if W is None:
         return points
-    gray = to_gray(image)
-    M = det.canonical_warp(predicted, weights)
+    if canonical is not None:  # (canonical image, warp) of a detect() on the same estimate
+        canon, M = canonical
+    else:
+        gray = to_gray(image)
+        M = det.canonical_warp(predicted, weights)
+        canon = det._smooth(cv2.warpAffine(gray, M, det.canvas_size_, flags=cv2.INTER_LINEAR,
+                                           borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
     Minv = invert_affine(M)
-    canon = det._smooth(cv2.warpAffine(gray, M, det.canvas_size_, flags=cv2.INTER_LINEAR,
-                                       borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
     cp = apply_affine(M, points)
     idx = _lid_indices()
     out = cp.copy()

@@ -115,7 +115,10 @@ class TrackerConfig:
     lk_win: int = 21
     lk_levels: int = 3
     max_iter: int = 3
-    converge_px: float = 0.25
+    #: Algorithm 3 stops when no landmark moved more than this (px); scenes/test.toml
+    #: (preview), with ray_iter=1 and pose_iter=6: 0.5 vs 0.25 gives 24.9 vs 22.6 fps (CPU),
+    #: rotation 1.47 deg both, 2-D mean 0.60 px both
+    converge_px: float = 0.5
     search_radius: int | None = None  # canonical px; default: search_scale x train radius
     #: search window over the detectors' train radius when ``search_radius`` is None: a
     #: closing lid or opening mouth moves further in one frame than the train radius (the
@@ -133,7 +136,7 @@ class TrackerConfig:
     min_visible: int = 10
     loss: str = "tukey"
     min_scale_px: float = 0.7
-    pose_iter: int = 10
+    pose_iter: int = 6  # LM iterations of eq. 10 (warm-started from the last estimate)
     #: move each landmark only by ``reliability_i`` of its detector's step (the detectors'
     #: calibrated per-landmark reliability; a Kalman-like gain), and weight eq. 10 by it.
     #: Off by default since the prior is ray-aware: the gain made the lids and lips lag
@@ -156,8 +159,10 @@ class TrackerConfig:
     #: landmark up to a slide along the camera ray (the depth comes from the NEUTRAL mesh),
     #: so the component of X~ along each ray is replaced by the model's estimate and the
     #: prior is asked again (alternating projections between the observation lines and the
-    #: manifolds); 0: the plain X~ of the paper
-    ray_iter: int = 4
+    #: manifolds); 0: the plain X~ of the paper. Seeded with the previous Algorithm-3
+    #: iteration's shape, one alternation does as well as four (scenes/test.toml preview:
+    #: rotation 1.47 vs 1.45 deg, blink F1 0.98/0.93 both, 22.6 vs 18.8 fps CPU)
+    ray_iter: int = 1
     #: place the upper-lid landmarks by the detectors' eyelid regressor (if they have one)
     use_lids: bool = True
     #: weight in eq. 10 of the regressor-placed upper lids (relative to a detection)
@@ -346,7 +351,9 @@ class Tracker:
             if cfg.use_lids and getattr(self.detectors, "lid_weights_", None) is not None:
                 lids = lid_indices()
                 det.points = predict_lids(self.detectors, gray, u, det.points,
-                                          weights=vis + 1e-3, yaw_deg=yaw, pitch_deg=pitch)
+                                          weights=vis + 1e-3, yaw_deg=yaw, pitch_deg=pitch,
+                                          canonical=None if cfg.use_reliability
+                                          else (det.canonical, det.warp))
             self._add_time("detect", time.perf_counter() - tic)
             tic = time.perf_counter()
             bp = self.surface.backproject(det.points, R, t, self.K, reference=S)
