@@ -64,6 +64,14 @@ def load_track(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return {c: data[:, k] for k, c in enumerate(header)}
 
 
+def _row_nanmean(a: np.ndarray) -> np.ndarray:
+    """Mean over axis 1 of the finite entries; NaN for a row with none (no warning)."""
+    fin = np.isfinite(a)
+    cnt = fin.sum(1)
+    tot = np.where(fin, a, 0.0).sum(1)
+    return np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+
+
 def _pearson(a: np.ndarray, b: np.ndarray) -> float | None:
     keep = np.isfinite(a) & np.isfinite(b)
     if keep.sum() < 3 or np.std(a[keep]) < 1e-9 or np.std(b[keep]) < 1e-9:
@@ -112,7 +120,7 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
     err2 = np.linalg.norm(u - g["l2"], axis=2)  # (n, 42)
     err2_vis = np.where(g["vis"] & ok[:, None], err2, np.nan)
     iod = np.linalg.norm(g["l2"][:, OUTER_EYE_CORNERS[0]] - g["l2"][:, OUTER_EYE_CORNERS[1]], axis=1)
-    nme = np.nanmean(err2_vis, axis=1) / iod
+    nme = _row_nanmean(err2_vis) / iod  # a lost or fully occluded frame: NaN
     nme[~ok] = np.nan
     err3 = np.where(ok[:, None], np.linalg.norm(X - g["l3"], axis=2), np.nan)
     rot = np.full(n, np.nan)
@@ -197,9 +205,11 @@ def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n)
 
     frames = np.arange(n)
     fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    with np.errstate(all="ignore"):
-        axs[0].plot(frames, np.nanmean(err2_vis, 1), label="mean")
-        axs[0].plot(frames, np.nanmax(err2_vis, 1), alpha=0.6, label="max")
+    seen = np.isfinite(err2_vis).any(1)
+    worst = np.full(n, np.nan)
+    worst[seen] = np.nanmax(err2_vis[seen], 1)
+    axs[0].plot(frames, _row_nanmean(err2_vis), label="mean")
+    axs[0].plot(frames, worst, alpha=0.6, label="max")
     axs[0].set_ylabel("2-D error (px)")
     axs[0].legend()
     axs[1].plot(frames, rot)
