@@ -114,7 +114,10 @@ class TrackerConfig:
     fb_threshold: float = 1.0
     lk_win: int = 21
     lk_levels: int = 3
-    max_iter: int = 3
+    #: Algorithm-3 iterations per frame; scenes/test.toml (preview demo): 2 vs 3 gives 18.5
+    #: vs 16.3 fps (CPU, load ~3), rotation 1.32 vs 1.28 deg, 2-D 0.56 vs 0.55 px,
+    #: expression accuracy 100 vs 99.4%, blink F1 unchanged
+    max_iter: int = 2
     #: Algorithm 3 stops when no landmark moved more than this (px); scenes/test.toml
     #: (preview), with ray_iter=1 and pose_iter=6: 0.5 vs 0.25 gives 24.9 vs 22.6 fps (CPU),
     #: rotation 1.47 deg both, 2-D mean 0.60 px both
