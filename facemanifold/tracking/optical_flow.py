@@ -50,12 +50,6 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     raise InputError(f"expected a gray (h, w) or BGR (h, w, 3) image, got shape {image.shape}")
 
 
-def build_pyramid(gray: np.ndarray, win_size: int = 21, max_level: int = 3):
-    """Pre-built LK pyramid for reuse over several calls (OpenCV ``buildOpticalFlowPyramid``)."""
-    _, pyr = cv2.buildOpticalFlowPyramid(gray, (win_size, win_size), max_level)
-    return pyr
-
-
 def track_points(
     prev: np.ndarray,
     next_: np.ndarray,
