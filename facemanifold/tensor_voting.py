@@ -916,6 +916,19 @@ def _lapack():
     return lapack
 
 
+def _cholesky2(m00: float, m01: float, m11: float):
+    """Cholesky factor [[r00, 0], [r01, r11]] of the 2 x 2 Gram [[m00, m01], [m01, m11]] as
+    (r00, r01, r11), or None when it is not (numerically) positive definite."""
+    if not m00 > 0.0:
+        return None
+    r00 = math.sqrt(m00)
+    r01 = m01 / r00
+    r11sq = m11 - r01 * r01
+    if not r11sq > 1e-24 * m11:
+        return None
+    return r00, r01, math.sqrt(r11sq)
+
+
 def _top_two(R, K, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
     """The two largest eigenpairs of ``W = R^T K R`` by subspace iteration (dim = 1).
 
@@ -980,14 +993,10 @@ def _top_two(R, K, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
         h10, h11 = G[4 * si + 4 + di], G[4 * si + 5 + di]
         g00, g01, g11 = G[5 * di], G[5 * di + 1], G[5 * di + 5]
         # Cholesky M = L L^T of the src Gram; Q = L^-1 src has orthonormal rows.
-        if not m00 > 0.0:
+        chol = _cholesky2(m00, m01, m11)
+        if chol is None:
             return None
-        r00 = math.sqrt(m00)
-        r01 = m01 / r00
-        r11sq = m11 - r01 * r01
-        if not r11sq > 1e-24 * m11:
-            return None
-        r11 = math.sqrt(r11sq)
+        r00, r01, r11 = chol
         a = 1.0 / r00
         b = -r01 / (r00 * r11)
         c = 1.0 / r11
@@ -1013,14 +1022,10 @@ def _top_two(R, K, first, second, tol=_FAST_TOL, max_iter=_FAST_MAX_ITER):
             vec += src[1] * (c * c1)
             return mid + rad, max(mid - rad, 0.0), vec
         # Not converged: orthonormalise the new block (Cholesky of dst dst^T) and go on.
-        if not g00 > 0.0:
+        chol = _cholesky2(g00, g01, g11)
+        if chol is None:
             return None
-        r00 = math.sqrt(g00)
-        r01 = g01 / r00
-        r11sq = g11 - r01 * r01
-        if not r11sq > 1e-24 * g11:
-            return None
-        r11 = math.sqrt(r11sq)
+        r00, r01, r11 = chol
         dst[0] *= 1.0 / r00
         dst[1] -= dst[0] * r01
         dst[1] *= 1.0 / r11

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from facemanifold.errors import InputError
-from facemanifold.landmarks import EXPRESSIONS
 
 #: the eye-action group; every other expression is in the face group
 EYE_GROUP = ("eyes_close", "blink_left", "blink_right")
@@ -116,6 +115,4 @@ class GroupedPrior:
         Ls = L / self.L_max
         return GroupedInference(X_hat=X_face + X_eye, posterior=post, L=L, L_scaled=Ls,
                                 activation=P * Ls, group_posterior=P,
-                                expression=EXPRESSIONS[int(np.argmax(post))]
-                                if self.expressions == EXPRESSIONS
-                                else self.expressions[int(np.argmax(post))])
+                                expression=self.expressions[int(np.argmax(post))])

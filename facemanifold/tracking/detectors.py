@@ -602,12 +602,13 @@ def fit_pose_bias(det: LandmarkDetectors, images, landmarks_2d: np.ndarray,
     try:
         for f in range(F):
             gray = to_gray(images[f])
+            A = det.canonical_warp(L[f], vis[f] + 1e-3)[:, :2]  # image -> canonical px
+            feat = pose_features(E[f, 0], E[f, 1])
             for _ in range(n_jitter):
                 r = det.detect(gray, L[f] + rng.normal(0, start_px, L[f].shape),
                                search_radius=search_radius, yaw_deg=E[f, 0],
                                prior_sigma=prior_sigma, weights=vis[f] + 1e-3)
-                A = det.canonical_warp(L[f], vis[f] + 1e-3)[:, :2]
-                phi.append(pose_features(E[f, 0], E[f, 1]))
+                phi.append(feat)
                 off.append((r.points - L[f]) @ A.T)
                 ok.append(vis[f])
     finally:
@@ -668,13 +669,7 @@ def lid_features(canon: np.ndarray, ca: np.ndarray, cb: np.ndarray) -> np.ndarra
     The patch is 1.5 eye widths wide and 1 high, centred on the corners' midpoint and
     rotated with the corner line; returns (w * h,) zero-mean unit-norm intensities.
     """
-    c = 0.5 * (ca + cb)
-    ex = cb - ca
-    width = max(float(np.linalg.norm(ex)), 1e-6)
-    ex = ex / width
-    ey = np.array([-ex[1], ex[0]])
-    if ey[1] < 0:
-        ey = -ey  # image y down
+    c, ex, ey, width = _lid_frame(ca, cb)
     pw, ph = LID_PATCH
     gx = (np.arange(pw) - (pw - 1) / 2) / pw * 1.5 * width
     gy = (np.arange(ph) - (ph - 1) / 2) / ph * 1.0 * width
@@ -693,13 +688,15 @@ def lid_indices() -> np.ndarray:
 
 
 def _lid_frame(ca, cb):
+    """Eye frame from the corners: midpoint (2,), unit axis ex along the corner line, unit
+    ey across it pointing down the image, and the corner distance (eye width)."""
     c = 0.5 * (ca + cb)
     ex = cb - ca
     width = max(float(np.linalg.norm(ex)), 1e-6)
     ex = ex / width
     ey = np.array([-ex[1], ex[0]])
     if ey[1] < 0:
-        ey = -ey
+        ey = -ey  # image y down
     return c, ex, ey, width
 
 

@@ -347,8 +347,9 @@ def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method:
     det.fit(frames, L, euler[:, 0], vis)
     fit_lids(det, frames, L, euler_deg=euler)  # the per-eye upper-lid regressor (blinks)
     cfg = TrackerConfig()
-    radius = cfg.search_radius or max(1, int(round(cfg.search_scale * det.train_radius)))
-    fit_pose_bias(det, frames, L, euler, vis, search_radius=radius, prior_sigma=cfg.prior_sigma)
+    fit_pose_bias(det, frames, L, euler, vis,
+                  search_radius=cfg.detector_search_radius(det.train_radius),
+                  prior_sigma=cfg.prior_sigma)
     det.neutral_shape_ = S0
     det.save(out)
     return {"frames": len(frames), "stride": stride, "seconds": time.perf_counter() - t0,

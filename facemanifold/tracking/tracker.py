@@ -180,6 +180,13 @@ class TrackerConfig:
     #: instead of one manifold (facemanifold.manifold.groups; an ExpressionModel prior only)
     expression_groups: bool = True
 
+    def detector_search_radius(self, train_radius: int) -> int:
+        """Detector search half-window (canonical px): ``search_radius``, else
+        ``search_scale`` x the detectors' ``train_radius``."""
+        if self.search_radius is not None:
+            return int(self.search_radius)
+        return max(1, int(round(self.search_scale * train_radius)))
+
 
 @dataclass
 class FrameResult:
@@ -338,9 +345,7 @@ class Tracker:
                if cfg.use_reliability else np.ones(n))
         n_iter = 0
         yaw, pitch = rotation_to_euler(R)[:2]
-        search_radius = cfg.search_radius
-        if search_radius is None:
-            search_radius = max(1, int(round(cfg.search_scale * self.detectors.train_radius)))
+        search_radius = cfg.detector_search_radius(self.detectors.train_radius)
         for it in range(1, cfg.max_iter + 1):
             n_iter = it
             tic = time.perf_counter()
@@ -426,8 +431,8 @@ class Tracker:
             index=idx, success=True, confidence=conf, R=R, t=t, landmarks_2d=u,
             landmarks_3d_camera=S @ R.T + t, shape_head=S, posterior=vec(inf.posterior),
             L=vec(inf.L), L_scaled=vec(inf.L_scaled),
-            activation=vec(getattr(inf, "activation", None) if hasattr(inf, "activation")
-                           else np.asarray(inf.posterior, float) * np.asarray(inf.L_scaled, float)),
+            activation=vec(getattr(inf, "activation", None)
+                           if hasattr(inf, "activation") else vec(inf.posterior) * vec(inf.L_scaled)),
             visible=vis > 0, n_iter=n_iter, mode=mode,
         )
 

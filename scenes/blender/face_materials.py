@@ -114,11 +114,10 @@ def _map(nodes, links, value, lo, hi):
     return m.outputs["Result"]
 
 
-def _brow_band(nodes, links, rest, noise_vec=None):
-    """Eyebrow mask computed per shading point from the rest position (mm), so its edge is
-    smooth whatever the mesh density: an arch y = 19.5 - 0.0125 (|x| - 30)^2, 4.5 mm half-width
-    medially tapering to 2.2 mm at the tail, for 10 < |x| < 51 on the front of the head.
-    ``noise_vec``: where the edge's wobble noise reads (default ``rest``; the seed's offset)."""
+def _brow_arch(nodes, links, rest):
+    """The eyebrow arch shared by ``_brow_band`` and ``_brow_zone``: the rest position's
+    XYZ split, |x|, the distance from the arch y = 19.5 - 0.0125 (|x| - 30)^2 and the
+    band's half-width before its wobble (4.5 mm medially, tapering by 0.065 per mm)."""
     sep = nodes.new("ShaderNodeSeparateXYZ")
     links.new(rest, sep.inputs["Vector"])
     ax = _math(nodes, links, "ABSOLUTE", sep.outputs["X"])
@@ -126,7 +125,16 @@ def _brow_band(nodes, links, rest, noise_vec=None):
     yc = _math(nodes, links, "SUBTRACT", 19.5, _math(nodes, links, "MULTIPLY",
                                                       _math(nodes, links, "MULTIPLY", dx, dx), 0.0125))
     dist = _math(nodes, links, "ABSOLUTE", _math(nodes, links, "SUBTRACT", sep.outputs["Y"], yc))
-    half = _math(nodes, links, "SUBTRACT", 4.5 + 0.065 * 12.0, _math(nodes, links, "MULTIPLY", ax, 0.065))
+    half0 = _math(nodes, links, "SUBTRACT", 4.5 + 0.065 * 12.0, _math(nodes, links, "MULTIPLY", ax, 0.065))
+    return sep, ax, dist, half0
+
+
+def _brow_band(nodes, links, rest, noise_vec=None):
+    """Eyebrow mask computed per shading point from the rest position (mm), so its edge is
+    smooth whatever the mesh density: an arch y = 19.5 - 0.0125 (|x| - 30)^2, 4.5 mm half-width
+    medially tapering to 2.2 mm at the tail, for 10 < |x| < 51 on the front of the head.
+    ``noise_vec``: where the edge's wobble noise reads (default ``rest``; the seed's offset)."""
+    sep, ax, dist, half = _brow_arch(nodes, links, rest)
     # a ragged edge: the band's half-width wobbles with fine noise (hairs)
     wob = _noise(nodes, links, rest if noise_vec is None else noise_vec, 3.0, 2.0, 0.6)
     half = _math(nodes, links, "ADD", half, _math(nodes, links, "MULTIPLY",
@@ -298,14 +306,7 @@ def _brow_zone(nodes, links, rest):
     The band is 0 unless ``half - dist > -0.1`` with ``half = half0 + 2.4 (wob - 0.5)`` and the
     noise ``wob`` within [-0.02, 1.02], i.e. unless ``half0 - dist > -1.35``; this tests
     ``> -3``. Likewise 9 < |x| < 52 and z > -2 are widened by 0.5 mm."""
-    sep = nodes.new("ShaderNodeSeparateXYZ")
-    links.new(rest, sep.inputs["Vector"])
-    ax = _math(nodes, links, "ABSOLUTE", sep.outputs["X"])
-    dx = _math(nodes, links, "SUBTRACT", ax, 30.0)
-    yc = _math(nodes, links, "SUBTRACT", 19.5, _math(nodes, links, "MULTIPLY",
-                                                      _math(nodes, links, "MULTIPLY", dx, dx), 0.0125))
-    dist = _math(nodes, links, "ABSOLUTE", _math(nodes, links, "SUBTRACT", sep.outputs["Y"], yc))
-    half0 = _math(nodes, links, "SUBTRACT", 4.5 + 0.065 * 12.0, _math(nodes, links, "MULTIPLY", ax, 0.065))
+    sep, ax, dist, half0 = _brow_arch(nodes, links, rest)
     near = _math(nodes, links, "GREATER_THAN", _math(nodes, links, "SUBTRACT", half0, dist), -3.0)
     lat = _math(nodes, links, "MULTIPLY", _math(nodes, links, "GREATER_THAN", ax, 8.5),
                 _math(nodes, links, "LESS_THAN", ax, 52.5))
