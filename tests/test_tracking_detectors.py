@@ -118,6 +118,30 @@ def test_lid_regressor_places_closing_lids_and_round_trips(tmp_path):
     np.testing.assert_array_equal(predict_lids(old, test.frames[0], est, est), est)
 
 
+def test_lid_regressor_takes_its_eye_frame_from_the_given_corners():
+    """Corner detections pulled off by a closing lid skew the eye patch and misread the lid;
+    ``corners`` (the tracker's estimate) spans the patch instead."""
+    from facemanifold.tracking.detectors import _lid_indices, fit_lids, lid_indices, predict_lids
+
+    train = make_sequence(16, seed=5, yaw_amp=6, expressions=("eyes_close",))
+    test = make_sequence(5, seed=5, yaw_amp=5, phase=1.0, expressions=("eyes_close",))
+    det = LandmarkDetectors(n_views=1).fit(train.frames, train.landmarks_2d)
+    fit_lids(det, train.frames, train.landmarks_2d, n_jitter=3)
+    ks, corners = lid_indices(), _lid_indices()[:, :2].ravel()
+    err_bad, err_fixed = [], []
+    for f in range(len(test.frames)):
+        gt = test.landmarks_2d[f]
+        bad = gt.copy()
+        bad[corners] += [0.0, -2.5]  # both eyes' corners detected 2.5 px too high
+        out_bad = predict_lids(det, test.frames[f], gt, bad)
+        out_fixed = predict_lids(det, test.frames[f], gt, bad, corners=gt)
+        np.testing.assert_array_equal(out_fixed[corners], bad[corners])  # corners pass through
+        err_bad.append(np.linalg.norm(out_bad[ks] - gt[ks], axis=1))
+        err_fixed.append(np.linalg.norm(out_fixed[ks] - gt[ks], axis=1))
+    err_bad, err_fixed = np.concatenate(err_bad), np.concatenate(err_fixed)
+    assert err_fixed.mean() < 0.6 < err_bad.mean()
+
+
 def test_pose_bias_recovers_an_injected_offset_and_round_trips(data, linear, tmp_path):
     """Labels shifted by a known pose-dependent offset: fit_pose_bias must learn it, detect
     must subtract it given the pose (and leave detections alone without one)."""

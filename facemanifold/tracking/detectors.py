@@ -766,12 +766,14 @@ def fit_lids(det: LandmarkDetectors, images, landmarks_2d: np.ndarray, *, n_jitt
 def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarray,
                  points: np.ndarray, weights: np.ndarray | None = None, *,
                  yaw_deg: float | None = None, pitch_deg: float | None = None,
-                 canonical: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                 canonical: tuple[np.ndarray, np.ndarray] | None = None,
+                 corners: np.ndarray | None = None) -> np.ndarray:
     """Return ``points`` with the upper-lid landmarks placed by the lid regressor.
 
-    ``predicted`` (the current estimate) sets the canonical warp; the eye corners are taken
-    from ``points`` (the detections); each upper lid keeps its position along the eye axis
-    and gets the regressed offset across it.
+    ``predicted`` (n, 2), the current estimate, sets the canonical warp; the eye corners that
+    span the eye patch and its axis are taken from ``corners`` (n, 2; default ``points``, the
+    detections); each upper lid keeps its detected position along the eye axis and gets the
+    regressed offset across it.
     """
     W = getattr(det, "lid_weights_", None)
     if W is None:
@@ -785,10 +787,11 @@ def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarra
                                            borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
     Minv = invert_affine(M)
     cp = apply_affine(M, points)
+    cc = cp if corners is None else apply_affine(M, np.asarray(corners, float))
     idx = _lid_indices()
     out = cp.copy()
     for e in range(2):
-        ca, cb = cp[idx[e, 0]], cp[idx[e, 1]]
+        ca, cb = cc[idx[e, 0]], cc[idx[e, 1]]
         c, ex, ey, width = _lid_frame(ca, cb)
         x = lid_pose_features(lid_features(canon, ca, cb), yaw_deg, pitch_deg, W.shape[1])
         off = x @ W[e]

@@ -170,6 +170,11 @@ class TrackerConfig:
     use_lids: bool = True
     #: weight in eq. 10 of the regressor-placed upper lids (relative to a detection)
     lid_pose_weight: float = 0.0
+    #: eye corners that span the lid regressor's eye patch: "estimate" (the current u, from
+    #: the pose and the shape of all 42 landmarks) or "detections". A closing far eye hides
+    #: its outer corner and pulls the corner detections 2 px off, which reads the lid half
+    #: open (scenes/test.toml eval: blink_right r 0.940 -> 0.968, blink_left 0.952 -> 0.956)
+    lid_corners: str = "estimate"
     #: subtract the detectors' learnt pose-dependent offsets (if they have them; see
     #: detectors.fit_pose_bias), given the current yaw and pitch estimate
     pose_bias: bool = True
@@ -259,6 +264,9 @@ class Tracker:
         if mode == "auto":
             mode = "neutral" if isinstance(self.prior, NoPrior) else "model"
         self._pose_points = mode
+        if self.config.lid_corners not in ("estimate", "detections"):
+            raise InputError("lid_corners must be 'estimate' or 'detections', got "
+                             f"{self.config.lid_corners!r}")
         #: the detectors' calibrated PSR threshold (else 3.5): the confidence's reference
         self.psr_ref = float(getattr(detectors, "psr_threshold_", 3.5))
         self.min_psr = self.config.min_psr
@@ -361,7 +369,8 @@ class Tracker:
                 det.points = predict_lids(self.detectors, gray, u, det.points,
                                           weights=vis + 1e-3, yaw_deg=yaw, pitch_deg=pitch,
                                           canonical=None if cfg.use_reliability
-                                          else (det.canonical, det.warp))
+                                          else (det.canonical, det.warp),
+                                          corners=u if cfg.lid_corners == "estimate" else None)
             self._add_time("detect", time.perf_counter() - tic)
             tic = time.perf_counter()
             bp = self.surface.backproject(det.points, R, t, self.K, reference=S)
