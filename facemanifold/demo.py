@@ -59,7 +59,7 @@ class DemoConfig:
     resolution: tuple[int, int] | None = None  # None: the specs' own (640x480)
     train_frames: int = 40  # per training sequence
     test_frames: int = 330
-    views_frames: int = 320
+    views_frames: int = 480
     heldout: bool = True
     detector_frames: int = 400
     noise_px: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
@@ -155,18 +155,26 @@ def combined_train_spec(cfg: DemoConfig) -> tuple[str, dict[str, list[int]]]:
     return _dump(_set_camera(doc, cfg)), blocks
 
 
-#: views sequence: head poses held in turn, each with an eye action during the hold (every
-#: action at both yaw extremes and at pitch up and down) and a face expression on the way to
-#: the next pose
-_VIEW_STOPS = (((-28, 5, -5), ("blink_left",), "joy"),
-               ((27, -5, 6), ("blink_right",), "surprise"),
-               ((-26, -10, 3), ("eyes_close",), "anger"),
-               ((25, 10, -4), ("blink_left",), "sadness"),
-               ((-28, 10, 8), ("blink_right",), "disgust"),
-               ((28, -10, -6), ("eyes_close",), "joy"),
+#: views sequence: head poses held in turn, each with an eye action during the hold and a
+#: face expression on the way to the next pose. The twelve eye stops are, for each eye action,
+#: a half fraction of the 2^3 design yaw +-28 x pitch +-12 x roll +-8 (the other half for the
+#: other blink), so every action meets both signs of every angle and every pair of signs; three
+#: more mix an eye action with a face expression near the front.
+_VIEW_STOPS = (((-28, 11, -7), ("blink_left",), "joy"),
+               ((27, -12, 8), ("blink_right",), "surprise"),
+               ((-26, -10, 7), ("eyes_close",), "anger"),
+               ((26, -11, -6), ("blink_left",), "sadness"),
+               ((-28, 12, 8), ("blink_right",), "disgust"),
+               ((28, 10, 8), ("eyes_close",), "joy"),
                ((12, 12, -8), ("joy", "blink_left"), "surprise"),
-               ((-15, -12, 8), ("surprise", "blink_right"), "anger"),
-               ((0, 0, 0), ("eyes_close",), "sadness"))
+               ((28, 12, -7), ("blink_right",), "anger"),
+               ((-27, -12, 6), ("blink_left",), "sadness"),
+               ((27, -10, -7), ("eyes_close",), "disgust"),
+               ((-15, -12, 8), ("surprise", "blink_right"), "joy"),
+               ((29, 11, 7), ("blink_left",), "anger"),
+               ((-28, -11, -8), ("blink_right",), "surprise"),
+               ((-27, 12, -8), ("eyes_close",), "sadness"),
+               ((0, 0, 0), ("eyes_close",), "disgust"))
 
 
 def views_spec(cfg: DemoConfig) -> str:
@@ -217,12 +225,12 @@ class _ProgressModel:
 
 
 def _render_many(jobs: list[tuple[str, Path, Path, dict]], workers: int, desc: str,
-                 runner: StageRunner | None = None, group: str = "render",
-                 key: dict | None = None) -> dict:
+                 runner: StageRunner | None = None, group: str = "render") -> dict:
     """Render (name, spec, out, kwargs) jobs, ``workers`` Blender children at a time; a bar
     counts finished sequences (one child alone shows its frames). With ``runner`` each
-    sequence is its own sub-stage ``<group>.<name>``: an interrupted stage resumes after
-    the sequences it finished."""
+    sequence is its own sub-stage ``<group>.<name>``, keyed by its spec text and render
+    options only: an interrupted stage resumes after the sequences it finished, and a
+    change of other demo settings (e.g. ``detector_frames``) renders nothing again."""
     from tqdm import tqdm
 
     from facemanifold.render import render_scene
@@ -237,8 +245,7 @@ def _render_many(jobs: list[tuple[str, Path, Path, dict]], workers: int, desc: s
         if not kw.get("gt_only"):
             outputs.append(Path(out) / "video.mp4")
         return runner.run(f"{group}.{name}", fn, outputs=outputs,
-                          key={"stage": key, "spec": Path(spec).read_text(encoding="utf-8"),
-                               "kw": kw})
+                          key={"spec": Path(spec).read_text(encoding="utf-8"), "kw": kw})
 
     infos: dict[str, dict] = {}
     if len(jobs) == 1 or workers <= 1:
@@ -396,7 +403,7 @@ class Demo:
             jobs = [(e, self._spec(f"train_{e}", train_spec(e, self.cfg)), d, q)
                     for e, d in zip(EXPRESSIONS, self.train_dirs)] + views
         info = _render_many(jobs, self.cfg.render_workers, "render train", self.runner,
-                            "render_train", self.cfg.key())
+                            "render_train")
         return {"renders": info, "blocks": blocks}
 
     def render_heldout(self):
@@ -405,7 +412,7 @@ class Demo:
         jobs = [(e, self._spec(f"heldout_{e}", heldout_spec(TRAIN_DIR / f"{e}.toml")), d,
                  {"gt_only": True}) for e, d in zip(EXPRESSIONS, self.heldout_dirs)]
         return {"renders": _render_many(jobs, self.cfg.render_workers, "render held-out",
-                                        self.runner, "render_heldout", self.cfg.key())}
+                                        self.runner, "render_heldout")}
 
     def render_test(self):
         from facemanifold.io.groundtruth import load_groundtruth
@@ -413,7 +420,7 @@ class Demo:
 
         spec = self._spec("test", test_spec(self.cfg))
         info = _render_many([("test", spec, self.test_dir, {"quality": self.cfg.quality})], 1,
-                            "render test")
+                            "render test", self.runner, "render_test")
         gt = load_groundtruth(self.test_dir)
         write_camera(self.test_dir / "camera.json", gt.camera.K, gt.image_size)  # the calibration
         return {"renders": info, "frames": gt.n_frames, "image_size": list(gt.image_size)}
