@@ -21,7 +21,6 @@ Metrics (``metrics.json``), on frames the tracker reports as successful unless n
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 from pathlib import Path
@@ -32,6 +31,7 @@ from facemanifold.errors import FileFormatError
 from facemanifold.evaluation._common import pyplot, save_figure, write_json
 from facemanifold.geometry import rodrigues, rotation_angle_deg
 from facemanifold.io.groundtruth import load_groundtruth
+from facemanifold.io.track import read_track_csv
 from facemanifold.landmarks import N_LANDMARKS, OUTER_EYE_CORNERS
 
 NME_MAX = 0.08
@@ -39,29 +39,7 @@ NME_MAX = 0.08
 
 def load_track(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """``track.csv`` (a file or a track folder) -> columns as float arrays."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "track.csv"
-    if not path.is_file():
-        raise FileFormatError(f"track not found: {path}")
-    try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FileFormatError(f"{path}: unreadable ({exc})") from None
-    if len(rows) < 2:
-        raise FileFormatError(f"{path}: no frames")
-    header = rows[0]
-    need = ["frame", "success", "pose_Tx", "pose_Rx", "x_0", "X_0"]
-    if any(c not in header for c in need):
-        raise FileFormatError(f"{path}: not a facemanifold track.csv (columns {need} needed)")
-    try:
-        data = np.array([[float(v) for v in r] for r in rows[1:]], dtype=float)
-    except ValueError as exc:
-        raise FileFormatError(f"{path}: non-numeric value ({exc})") from None
-    if data.shape[1] != len(header):
-        raise FileFormatError(f"{path}: ragged rows")
-    return {c: data[:, k] for k, c in enumerate(header)}
+    return read_track_csv(path, ["frame", "success", "pose_Tx", "pose_Rx", "x_0", "X_0"])
 
 
 def _row_nanmean(a: np.ndarray) -> np.ndarray:

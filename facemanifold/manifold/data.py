@@ -21,7 +21,6 @@ Sources (``--source``)
 
 from __future__ import annotations
 
-import csv
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ import numpy as np
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.geometry import rodrigues
 from facemanifold.io.groundtruth import GroundTruth, load_groundtruth
+from facemanifold.io.track import read_track_csv
 from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
 from facemanifold.manifold.model import FrontalProjection
 
@@ -86,45 +86,28 @@ def read_tracked(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
             f"{path}: --source tracked needs {csv_path.name} (run `facemanifold track` on the "
             "render first), with columns frame, success and lm3d_head_x_<k>/_y_<k>/_z_<k> for "
             "k = 0..41 (head-frame landmarks in mm)")
-    try:
-        with open(csv_path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise FileFormatError(f"{csv_path}: not readable CSV ({exc})") from None
-    if not rows:
-        raise FileFormatError(f"{csv_path}: empty")
-    col = {h.strip(): i for i, h in enumerate(rows[0])}
-    head_cols = all(c in col for c in TRACK_COLUMNS)
-    cam_cols = all(c in col for c in (*CAMERA_COLUMNS, *POSE_COLUMNS))
-    if "frame" not in col or not (head_cols or cam_cols):
+    tr = read_track_csv(csv_path)
+    head_cols = all(c in tr for c in TRACK_COLUMNS)
+    if not (head_cols or all(c in tr for c in (*CAMERA_COLUMNS, *POSE_COLUMNS))):
         raise FileFormatError(
             f"{csv_path}: no back-projected 3-D landmarks: expected columns frame and either "
             "lm3d_head_x_<k>/_y_<k>/_z_<k> (head frame) or X_<k>/Y_<k>/Z_<k> (camera frame) "
             "with pose_Tx..pose_Rz, for k = 0..41; the tracked source is not available for "
             "this track.csv")
-    frames, pts = [], []
-    for r in rows[1:]:
-        if not r or not any(x.strip() for x in r):
-            continue
-        try:
-            if "success" in col and float(r[col["success"]] or 0) == 0:
-                continue
-            frames.append(int(float(r[col["frame"]])))
-            if head_cols:
-                pts.append([float(r[col[c]]) for c in TRACK_COLUMNS])
-            else:  # camera frame -> head frame with the tracked pose: R^T (X_cam - t)
-                P = np.array([float(r[col[c]]) for c in CAMERA_COLUMNS]).reshape(3, N_LANDMARKS).T
-                t = np.array([float(r[col[c]]) for c in POSE_COLUMNS[:3]])
-                R = rodrigues(np.array([float(r[col[c]]) for c in POSE_COLUMNS[3:]]))
-                pts.append(((P - t) @ R).ravel())
-        except (ValueError, IndexError) as exc:
-            raise FileFormatError(f"{csv_path}: bad row ({exc})") from None
-    if not frames:
+    keep = np.nan_to_num(tr["success"], nan=0.0) != 0 if "success" in tr else np.ones(
+        len(tr["frame"]), bool)
+    if not keep.any():
         raise FileFormatError(f"{csv_path}: no successfully tracked rows")
-    S = np.asarray(pts).reshape(len(pts), N_LANDMARKS, 3)
+    frames = tr["frame"][keep].astype(int)
+    if head_cols:  # (F, 126) ordered x, y, z per landmark
+        S = np.column_stack([tr[c][keep] for c in TRACK_COLUMNS]).reshape(-1, N_LANDMARKS, 3)
+    else:  # camera frame -> head frame with the tracked pose: R^T (X_cam - t)
+        P = np.column_stack([tr[c][keep] for c in CAMERA_COLUMNS]).reshape(-1, 3, N_LANDMARKS)
+        T = np.column_stack([tr[c][keep] for c in POSE_COLUMNS])
+        S = np.stack([(P[i].T - T[i, :3]) @ rodrigues(T[i, 3:]) for i in range(len(P))])
     if not np.all(np.isfinite(S)):
         raise FileFormatError(f"{csv_path}: NaN or inf in the 3-D landmark columns")
-    return np.asarray(frames), S
+    return frames, S
 
 
 def load_sequence(path: str | os.PathLike, source: str = "groundtruth") -> Sequence:
