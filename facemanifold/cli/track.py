@@ -52,8 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--method", choices=("linear", "boost"), default="linear",
                    help="linear patch experts (default; measured better) or Real AdaBoost")
     q.add_argument("--views", type=int, choices=(1, 3), default=3, help="yaw bins (default 3)")
-    q.add_argument("--max-frames", type=int, default=300,
-                   help="training frames in all (subsampled evenly; default %(default)s)")
+    q.add_argument("--max-frames", type=int, default=800,
+                   help="training frames in all (subsampled evenly; default %(default)s, "
+                        "the demo's: about 3 GB of memory at 640x480)")
     q.set_defaults(func=run_train)
 
 

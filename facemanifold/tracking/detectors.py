@@ -247,8 +247,8 @@ class LandmarkDetectors:
                 else:
                     y = np.where(dist2 <= 1, 1.0, np.where(dist2 >= 9, -1.0, 0.0))
                     keep = (y > 0) | ((y < 0) & (rng.random(len(dist2)) < 0.12))
-                feats[v][i].append(X[keep])
-                targets[v][i].append(y[keep])
+                feats[v][i].append(X[keep].astype(np.float32))  # half the memory; the
+                targets[v][i].append(y[keep])  # solve is float64 (Xa in _fit_linear)
         self.weights_ = np.zeros((self.n_views, n, p, p), np.float32)
         self.bias_ = np.zeros((self.n_views, n))
         self.gain_ = np.ones((self.n_views, n))

@@ -29,6 +29,7 @@ from facemanifold.io.atomic import atomic_temp_path, write_json, write_text
 from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
 from facemanifold.tracking.backproject import FaceSurface, load_face_mesh
 from facemanifold.tracking.detectors import LandmarkDetectors, fit_lids, fit_pose_bias
+from facemanifold.tracking.optical_flow import to_gray
 from facemanifold.tracking.tracker import (
     FrameResult,
     NoPrior,
@@ -309,8 +310,9 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
 
 def training_frames(render_dirs, max_frames: int = 300):
     """Frames of rendered folders with their ground truth, every ``stride``-th so that at most
-    about ``max_frames`` remain: (frames, landmarks_2d (F, n, 2), euler_deg (F, 3),
-    visible (F, n), neutral shape (n, 3), stride)."""
+    about ``max_frames`` remain: (gray frames (h, w) uint8, landmarks_2d (F, n, 2),
+    euler_deg (F, 3), visible (F, n), neutral shape (n, 3), stride). Gray, because the
+    detectors read gray only (800 frames at 640 x 480: 250 MB instead of 740)."""
     from facemanifold.io.groundtruth import load_groundtruth  # training data, not tracking
     from facemanifold.io.video import iter_video
 
@@ -327,7 +329,7 @@ def training_frames(render_dirs, max_frames: int = 300):
         for f, img in enumerate(iter_video(d / "video.mp4", max_frames=gt.n_frames)):
             if f % stride:
                 continue
-            frames.append(img)
+            frames.append(to_gray(img))
             L.append(gt.landmarks_2d[f])
             euler.append(gt.euler_deg[f])
             vis.append(gt.visible[f])
@@ -335,7 +337,7 @@ def training_frames(render_dirs, max_frames: int = 300):
 
 
 def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method: str = "linear",
-                                 n_views: int = 3, max_frames: int = 300,
+                                 n_views: int = 3, max_frames: int = 800,
                                  patch_size: int = 15, train_radius: int = 6) -> dict:
     """Train landmark detectors on rendered folders (video.mp4 + groundtruth.json): the
     patch experts, the upper-lid regressor and the pose-bias correction (at the tracker's
