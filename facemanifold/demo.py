@@ -59,7 +59,7 @@ class DemoConfig:
     resolution: tuple[int, int] | None = None  # None: the specs' own (640x480)
     train_frames: int = 40  # per training sequence
     test_frames: int = 330
-    views_frames: int = 480
+    views_frames: int = 544  # 32 per stop
     heldout: bool = True
     detector_frames: int = 800  # every frame of the demo's training and views sequences
     noise_px: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
@@ -158,23 +158,25 @@ def combined_train_spec(cfg: DemoConfig) -> tuple[str, dict[str, list[int]]]:
 #: views sequence: head poses held in turn, each with an eye action during the hold and a
 #: face expression on the way to the next pose. The twelve eye stops are, for each eye action,
 #: a half fraction of the 2^3 design yaw +-28 x pitch +-12 x roll +-8 (the other half for the
-#: other blink), so every action meets both signs of every angle and every pair of signs; three
-#: more mix an eye action with a face expression near the front.
+#: other blink), so every action meets both signs of every angle and every pair of signs; five
+#: more, nearer the front, hold each face expression once together with an eye action.
 _VIEW_STOPS = (((-28, 11, -7), ("blink_left",), "joy"),
                ((27, -12, 8), ("blink_right",), "surprise"),
                ((-26, -10, 7), ("eyes_close",), "anger"),
                ((26, -11, -6), ("blink_left",), "sadness"),
                ((-28, 12, 8), ("blink_right",), "disgust"),
-               ((28, 10, 8), ("eyes_close",), "joy"),
                ((12, 12, -8), ("joy", "blink_left"), "surprise"),
+               ((28, 10, 8), ("eyes_close",), "joy"),
                ((28, 12, -7), ("blink_right",), "anger"),
+               ((-10, 8, 5), ("anger", "blink_left"), "disgust"),
                ((-27, -12, 6), ("blink_left",), "sadness"),
                ((27, -10, -7), ("eyes_close",), "disgust"),
                ((-15, -12, 8), ("surprise", "blink_right"), "joy"),
                ((29, 11, 7), ("blink_left",), "anger"),
+               ((14, -8, -5), ("sadness", "blink_right"), "surprise"),
                ((-28, -11, -8), ("blink_right",), "surprise"),
                ((-27, 12, -8), ("eyes_close",), "sadness"),
-               ((0, 0, 0), ("eyes_close",), "disgust"))
+               ((0, 0, 0), ("disgust", "eyes_close"), "joy"))
 
 
 def views_spec(cfg: DemoConfig) -> str:
