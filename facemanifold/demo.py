@@ -61,7 +61,7 @@ class DemoConfig:
     test_frames: int = 330
     views_frames: int = 544  # 32 per stop
     heldout: bool = True
-    detector_frames: int = 800  # every frame of the demo's training and views sequences
+    detector_frames: int = 1000  # all of the demo's training and views frames (864)
     noise_px: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
     repeats: int = 10
     per_expression: int = 20

@@ -52,9 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--method", choices=("linear", "boost"), default="linear",
                    help="linear patch experts (default; measured better) or Real AdaBoost")
     q.add_argument("--views", type=int, choices=(1, 3), default=3, help="yaw bins (default 3)")
-    q.add_argument("--max-frames", type=int, default=800,
-                   help="training frames in all (subsampled evenly; default %(default)s, "
-                        "the demo's: about 3 GB of memory at 640x480)")
+    q.add_argument("--max-frames", type=int, default=1000,
+                   help="training frames in all (evenly spaced; default %(default)s, as the "
+                        "demo; its 864 frames at 640x480 take about 3.5 GB of memory)")
     q.set_defaults(func=run_train)
 
 

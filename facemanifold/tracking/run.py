@@ -309,35 +309,42 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
 
 
 def training_frames(render_dirs, max_frames: int = 300):
-    """Frames of rendered folders with their ground truth, every ``stride``-th so that at most
-    about ``max_frames`` remain: (gray frames (h, w) uint8, landmarks_2d (F, n, 2),
-    euler_deg (F, 3), visible (F, n), neutral shape (n, 3), stride). Gray, because the
-    detectors read gray only (800 frames at 640 x 480: 250 MB instead of 740)."""
+    """Frames of rendered folders with their ground truth, at most ``max_frames`` of them,
+    evenly spaced over all folders' frames: (gray frames (h, w) uint8, landmarks_2d
+    (F, n, 2), euler_deg (F, 3), visible (F, n), neutral shape (n, 3), stride, the mean
+    spacing). Gray, because the detectors read gray only (800 frames at 640 x 480: 250 MB
+    instead of 740)."""
     from facemanifold.io.groundtruth import load_groundtruth  # training data, not tracking
     from facemanifold.io.video import iter_video
 
     dirs = [Path(d) for d in render_dirs]
     if not dirs:
         raise InputError("train-detectors: no render folders given")
+    if max_frames < 1:
+        raise InputError(f"train-detectors: max_frames must be >= 1, got {max_frames}")
     gts = [load_groundtruth(d) for d in dirs]
     total = sum(g.n_frames for g in gts)
-    stride = max(1, int(np.ceil(total / max_frames)))
+    keep = np.zeros(total, bool)
+    keep[np.round(np.linspace(0, total - 1, min(total, max_frames))).astype(int)] = True
     frames, L, euler, vis = [], [], [], []
     S0 = None
+    start = 0
     for d, gt in zip(dirs, gts):
         S0 = gt.neutral_shape if S0 is None else S0
         for f, img in enumerate(iter_video(d / "video.mp4", max_frames=gt.n_frames)):
-            if f % stride:
+            if not keep[start + f]:
                 continue
             frames.append(to_gray(img))
             L.append(gt.landmarks_2d[f])
             euler.append(gt.euler_deg[f])
             vis.append(gt.visible[f])
+        start += gt.n_frames
+    stride = round(total / max(len(frames), 1), 2)
     return frames, np.array(L), np.array(euler), np.array(vis), np.asarray(S0, float), stride
 
 
 def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method: str = "linear",
-                                 n_views: int = 3, max_frames: int = 800,
+                                 n_views: int = 3, max_frames: int = 1000,
                                  patch_size: int = 15, train_radius: int = 6) -> dict:
     """Train landmark detectors on rendered folders (video.mp4 + groundtruth.json): the
     patch experts, the upper-lid regressor and the pose-bias correction (at the tracker's
