@@ -88,9 +88,12 @@ def project_with_jacobian(P: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.nda
     # d(uv)/d(Xc) = (K[:2] - uv K[2]) / w
     dU = (K[None, :2, :] - uv[:, :, None] * K[None, 2:3, :]) / z[:, None, None]  # (n,2,3)
     # d(Xc)/d(omega) = -[RP]_x, and a^T (-[q]_x) = (q x a)^T
+    # (RP x dU) written out for both rows: np.cross is several times slower on small arrays
+    x, y, z = (RP[:, k, None] for k in range(3))
     J = np.empty((len(P), 2, 6))
-    J[:, 0, :3] = np.cross(RP, dU[:, 0])
-    J[:, 1, :3] = np.cross(RP, dU[:, 1])
+    J[:, :, 0] = y * dU[:, :, 2] - z * dU[:, :, 1]
+    J[:, :, 1] = z * dU[:, :, 0] - x * dU[:, :, 2]
+    J[:, :, 2] = x * dU[:, :, 1] - y * dU[:, :, 0]
     J[:, :, 3:] = dU
     return uv, J, Xc[:, 2]
 
