@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from pathlib import Path
 
 import pytest
 
@@ -84,6 +85,15 @@ def test_quick_specs_are_valid(tmp_path):
         assert spec.frames >= 10
     assert load_spec(tmp_path / "full_test.toml").frames == 330
     assert load_spec(tmp_path / "test.toml").camera.width == 320
+
+
+def test_shipped_views_spec_matches_the_demo():
+    """scenes/views.toml (for sessions by hand) is the demo's views sequence at eval quality."""
+    from facemanifold.demo import DemoConfig, views_spec
+
+    shipped = (Path(__file__).parents[1] / "scenes" / "views.toml").read_text(encoding="utf-8")
+    body = "".join(line for line in shipped.splitlines(keepends=True) if not line.startswith("#"))
+    assert body == views_spec(DemoConfig(quality="eval"))
 
 
 # ------------------------------------------------------------------ the quick demo (real)

@@ -10,8 +10,8 @@ face for tests and benchmarks).
 
 A session::
 
-    facemanifold render scenes/tracking_train.toml --out renders/trk_train
-    facemanifold train-detectors renders/trk_train --out models/detectors.npz
+    facemanifold render scenes/views.toml --out renders/views
+    facemanifold train-detectors renders/train/* renders/views --out models/detectors.npz
     facemanifold track renders/test/video.mp4 --model models/model.npz \\
         --detectors models/detectors.npz --out runs/test      # camera.json + face.ply
     facemanifold evaluate tracking runs/test renders/test --out runs/test/eval
