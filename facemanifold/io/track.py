@@ -16,13 +16,13 @@ import numpy as np
 from facemanifold.errors import FileFormatError
 
 
-def read_track_csv(path: str | os.PathLike, required: Iterable[str] = ("frame",),
-                   what: str = "a facemanifold track.csv") -> dict[str, np.ndarray]:
+def read_track_csv(path: str | os.PathLike, required: Iterable[str] = ("frame",)
+                   ) -> dict[str, np.ndarray]:
     """``track.csv`` (a file, or a folder holding one) -> {column: (F,) float array}.
 
     Blank lines are skipped and empty cells read as NaN. Raises FileFormatError for a
-    missing or unreadable file, no rows, a missing ``required`` column (the message says
-    ``what`` was expected), a ragged row or a non-numeric cell.
+    missing or unreadable file, no rows, a missing ``required`` column, a ragged row or a
+    non-numeric cell.
     """
     path = Path(path)
     if path.is_dir():
@@ -40,7 +40,7 @@ def read_track_csv(path: str | os.PathLike, required: Iterable[str] = ("frame",)
     missing = [c for c in required if c not in header]
     if missing:
         shown = ", ".join(missing[:6]) + (" ..." if len(missing) > 6 else "")
-        raise FileFormatError(f"{path}: not {what} (missing columns: {shown})")
+        raise FileFormatError(f"{path}: not a facemanifold track.csv (missing columns: {shown})")
     body = [r for r in rows[1:] if r and any(x.strip() for x in r)]
     if not body:
         raise FileFormatError(f"{path}: no frames")

@@ -308,7 +308,11 @@ def track_file(video: str | os.PathLike, out: str | os.PathLike, *, detectors: s
     return summary
 
 
-def training_frames(render_dirs, max_frames: int = 300):
+#: default cap on detector training frames (the demo's 864 fit; 800 at 640x480 need ~3 GB)
+DETECTOR_TRAINING_FRAMES = 1000
+
+
+def training_frames(render_dirs, max_frames: int = DETECTOR_TRAINING_FRAMES):
     """Frames of rendered folders with their ground truth, at most ``max_frames`` of them,
     evenly spaced over all folders' frames: (gray frames (h, w) uint8, landmarks_2d
     (F, n, 2), euler_deg (F, 3), visible (F, n), neutral shape (n, 3), stride, the mean
@@ -344,7 +348,7 @@ def training_frames(render_dirs, max_frames: int = 300):
 
 
 def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method: str = "linear",
-                                 n_views: int = 3, max_frames: int = 1000,
+                                 n_views: int = 3, max_frames: int = DETECTOR_TRAINING_FRAMES,
                                  patch_size: int = 15, train_radius: int = 6) -> dict:
     """Train landmark detectors on rendered folders (video.mp4 + groundtruth.json): the
     patch experts, the upper-lid regressor and the pose-bias correction (at the tracker's
