@@ -11,33 +11,45 @@ View3D > Sidebar > Face Manifold:
 - Synthesize: keys neutral -> apex -> neutral of one expression (paper Figure 11).
 - Import Track: keys head pose and activations from ``facemanifold track``'s track.csv.
 
-Run-time dependencies: numpy only (stock Blender). With facemanifold importable the
-model's own ``ExpressionModel.synthesize`` is used; otherwise the synthesis table the
-model file carries.
+With facemanifold importable the model's own ``ExpressionModel.synthesize`` is used;
+otherwise the synthesis table the model file carries.
+
+Run-time dependencies: numpy only (stock Blender). bpy is imported by the modules that
+need it (``bake``, ``operators``, ``panel``, ``properties``) and by ``register``; the readers
+and deformers (``model_io``, ``track_io``, ``deform``) import without Blender.
 """
 
-import bpy
 
-from . import operators, panel, properties
+def _classes() -> tuple:
+    """Registered in order, unregistered in reverse."""
+    from . import operators, panel, properties
 
-classes = (
-    properties.FACEMANIFOLD_PG_settings,
-    operators.FACEMANIFOLD_OT_add_face,
-    operators.FACEMANIFOLD_OT_load_model,
-    operators.FACEMANIFOLD_OT_synthesize,
-    operators.FACEMANIFOLD_OT_import_track,
-    panel.VIEW3D_PT_facemanifold,
-)
+    return (
+        properties.FACEMANIFOLD_PG_settings,
+        operators.FACEMANIFOLD_OT_add_face,
+        operators.FACEMANIFOLD_OT_load_model,
+        operators.FACEMANIFOLD_OT_synthesize,
+        operators.FACEMANIFOLD_OT_import_track,
+        panel.VIEW3D_PT_facemanifold,
+    )
 
 
 def register():
-    for cls in classes:
+    import bpy
+
+    from . import properties
+
+    for cls in _classes():
         bpy.utils.register_class(cls)
     bpy.types.Scene.facemanifold = bpy.props.PointerProperty(type=properties.FACEMANIFOLD_PG_settings)
 
 
 def unregister():
+    import bpy
+
+    from . import operators
+
     del bpy.types.Scene.facemanifold
-    for cls in reversed(classes):
+    for cls in reversed(_classes()):
         bpy.utils.unregister_class(cls)
     operators.MODELS.clear()

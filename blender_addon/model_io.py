@@ -98,53 +98,37 @@ def load_model(path: str | os.PathLike, *, prefer: str | None = None) -> Manifol
     if prefer == "facemanifold" and cls is None:
         raise ModelFileError("facemanifold is not importable in this Python")
     if cls is not None:
-        return _from_facemanifold(cls, path, arrays, meta)
+        return _from_facemanifold(cls, path)
     return _from_table(path, arrays, meta)
 
 
 def _metadata(path: str, arrays: dict) -> dict:
-    """JSON metadata: ``meta_json`` in the NPZ (UTF-8 bytes as a uint8 array, what
-    ``ExpressionModel.save`` writes, or a string array), else a sidecar ``.json``."""
-    for key in ("meta_json", "metadata_json", "metadata"):
-        a = arrays.get(key)
-        if a is None:
-            continue
-        try:
-            if a.dtype == np.uint8:
-                doc = json.loads(a.tobytes().decode("utf-8"))
-            elif a.dtype.kind == "U":
-                doc = json.loads(str(a.reshape(-1)[0]))
-            else:
-                continue
-        except (ValueError, IndexError, UnicodeDecodeError):
-            raise ModelFileError(f"{os.path.basename(path)}: {key} is not valid UTF-8 JSON") from None
-        return doc if isinstance(doc, dict) else {}
-    for side in (os.path.splitext(path)[0] + ".json", path + ".json"):
-        if os.path.isfile(side):
-            try:
-                with open(side, encoding="utf-8") as fh:
-                    doc = json.load(fh)
-                return doc if isinstance(doc, dict) else {}
-            except (OSError, ValueError):
-                pass
-    return {}
+    """The model file's JSON metadata: ``meta_json``, UTF-8 bytes as a uint8 array (what
+    ``ExpressionModel.save`` writes), with ``format``, ``version``, ``expressions`` and
+    ``landmark_names``."""
+    name = os.path.basename(path)
+    raw = arrays.get("meta_json")
+    if raw is None or raw.dtype != np.uint8 or raw.ndim != 1:
+        raise ModelFileError(f"{name} is not a facemanifold expression model (no meta_json)")
+    try:
+        doc = json.loads(raw.tobytes().decode("utf-8"))
+    except (ValueError, UnicodeDecodeError):
+        raise ModelFileError(f"{name}: meta_json is not valid UTF-8 JSON") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise ModelFileError(f"{name} is not a facemanifold expression model (format "
+                             f"{doc.get('format') if isinstance(doc, dict) else None!r})")
+    exprs = doc.get("expressions")
+    if not isinstance(exprs, list) or not all(isinstance(e, str) for e in exprs):
+        raise ModelFileError(f"{name}: the metadata lists no expressions")
+    return doc
 
 
-def _expressions(arrays: dict, meta: dict) -> tuple[str, ...]:
-    if "expressions" in arrays and arrays["expressions"].dtype.kind == "U":
-        return tuple(str(e) for e in arrays["expressions"].reshape(-1))
-    if isinstance(meta.get("expressions"), list):
-        return tuple(str(e) for e in meta["expressions"])
-    found = tuple(e for e in landmarks.EXPRESSIONS if f"synthesis_table_{e}" in arrays)
-    return found
-
-
-def _neutral(arrays: dict, meta: dict) -> np.ndarray | None:
-    for src in (arrays.get("neutral_shape"), meta.get("neutral_shape")):
-        if src is not None:
-            a = np.asarray(src, dtype=float)
-            if a.size == 3 * N_LM and np.all(np.isfinite(a)):
-                return a.reshape(N_LM, 3)
+def _neutral(arrays: dict) -> np.ndarray | None:
+    a = arrays.get("neutral_shape")
+    if a is not None:
+        a = np.asarray(a, dtype=float)
+        if a.size == 3 * N_LM and np.all(np.isfinite(a)):
+            return a.reshape(N_LM, 3)
     return None
 
 
@@ -154,17 +138,15 @@ FORMAT = "facemanifold.expression_model"
 
 def _from_table(path: str, arrays: dict, meta: dict) -> ManifoldSource:
     name = os.path.basename(path)
-    if meta.get("format", FORMAT) != FORMAT:
-        raise ModelFileError(f"{name} is not a facemanifold expression model (format {meta.get('format')!r})")
     names = meta.get("landmark_names")
     if names is not None and list(names) != list(landmarks.LANDMARK_NAMES):
         raise ModelFileError(f"{name}: its landmarks differ from the 42-landmark model of this add-on")
-    exprs = _expressions(arrays, meta)
+    exprs = tuple(meta["expressions"])
     tables: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
     for e in exprs:
         kL, kT, kH = f"synthesis_L_{e}", f"synthesis_table_{e}", f"synthesis_H_{e}"
-        if kL not in arrays or kT not in arrays:
-            continue
+        if kL not in arrays or kT not in arrays or f"L_max_{e}" not in arrays:
+            raise ModelFileError(f"{name}: no synthesis table for {e!r} ({kL}, {kT}, L_max_{e})")
         L = np.asarray(arrays[kL], dtype=float).reshape(-1)
         T = np.asarray(arrays[kT], dtype=float)
         H = np.asarray(arrays[kH], dtype=float) if kH in arrays else None
@@ -176,64 +158,33 @@ def _from_table(path: str, arrays: dict, meta: dict) -> ManifoldSource:
                 and (H is None or np.all(np.isfinite(H)))):
             raise ModelFileError(f"{name}: {kL} must be finite and increasing, {kT} / {kH} finite")
         tables[e] = (L, T, H)
-    if not tables:
-        if any(k.startswith(("manifold_", "train_", "X_", "curve_")) for k in arrays) or exprs:
-            raise ModelFileError(
-                f"{name} is an expression model without a synthesis table, and facemanifold is not "
-                "importable here (stock Blender). Re-save the model with facemanifold so that it "
-                "carries synthesis_L_<expr> / synthesis_table_<expr>, or run Blender from the "
-                "project's Python environment.")
-        raise ModelFileError(f"{name} is not a facemanifold expression model (no synthesis tables)")
 
     def synth(e: str, Lq: float) -> np.ndarray:
         return table_eval(*tables[e], Lq)
 
-    L_max = {e: float(arrays[f"L_max_{e}"]) if f"L_max_{e}" in arrays else float(tables[e][0][-1])
-             for e in tables}
+    L_max = {e: float(arrays[f"L_max_{e}"]) for e in tables}
     bad = [e for e, v in L_max.items() if not (np.isfinite(v) and v > 0)]
     if bad:
         raise ModelFileError(f"{name}: L_max of {', '.join(bad)} must be positive")
     src = ManifoldSource(path=path, backend="table", expressions=tuple(tables), L_max=L_max,
-                         neutral_shape=_neutral(arrays, meta), _synth=synth)
+                         neutral_shape=_neutral(arrays), _synth=synth)
     # a linear table's own knots make the baked blend exact; a Hermite table is curved between
     src.table_L = {e: tables[e][0] for e in tables if tables[e][2] is None}
     return src
 
 
-def _from_facemanifold(cls, path: str, arrays: dict, meta: dict) -> ManifoldSource:
+def _from_facemanifold(cls, path: str) -> ManifoldSource:
     name = os.path.basename(path)
     try:
         model = cls.load(path)
     except Exception as exc:  # the library's own message says what is wrong
         raise ModelFileError(f"{name} is not a facemanifold expression model: {exc}") from exc
-    exprs = tuple(getattr(model, "expressions", ()) or ())
-    if not exprs:
-        raise ModelFileError(f"{name}: the model has no expressions")
-    L_max = {e: _model_L_max(model, e) for e in exprs}
-    neutral = getattr(model, "neutral_shape", None)
-    neutral = None if neutral is None else np.asarray(neutral, dtype=float).reshape(N_LM, 3)
-    src = ManifoldSource(path=path, backend="facemanifold", expressions=exprs, L_max=L_max,
-                         neutral_shape=neutral, _synth=model.synthesize)
+    L_max = {e: float(model.L_max[e]) for e in model.expressions}
+    neutral = np.asarray(model.neutral_shape, dtype=float).reshape(N_LM, 3)
+    src = ManifoldSource(path=path, backend="facemanifold", expressions=tuple(model.expressions),
+                         L_max=L_max, neutral_shape=neutral, _synth=model.synthesize)
     src.model = model
     return src
-
-
-def _model_L_max(model, e: str) -> float:
-    """The training set's largest manifold coordinate of ``e`` (the slider's 1.0)."""
-    for attr in ("L_max", "l_max", "L_scale", "L_range"):
-        val = getattr(model, attr, None)
-        if callable(val):
-            val = val(e)
-        if isinstance(val, dict) and e in val:
-            val = val[e]
-        elif val is not None and np.ndim(val) >= 1 and not isinstance(val, dict):
-            val = np.asarray(val, dtype=float).reshape(-1)
-            val = val[list(model.expressions).index(e)] if val.size == len(model.expressions) else val[-1]
-        if val is not None and not isinstance(val, dict):
-            v = float(np.max(val))
-            if np.isfinite(v) and v > 0:
-                return v
-    raise ModelFileError(f"the model gives no L_max for {e!r} (needed to scale the slider)")
 
 
 def table_eval(L: np.ndarray, T: np.ndarray, H: np.ndarray | None, Lq: float) -> np.ndarray:

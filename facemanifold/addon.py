@@ -14,7 +14,6 @@ fails otherwise. Install it headless with::
 from __future__ import annotations
 
 import ast
-import importlib.util
 import re
 import tomllib
 import zipfile
@@ -22,6 +21,7 @@ from pathlib import Path
 
 from facemanifold.errors import FaceManifoldError
 from facemanifold.io.atomic import atomic_open
+from facemanifold.resources import addon_dir, scenes_dir
 
 #: Always vendored besides the face builder: the add-on itself imports these.
 ADDON_NEEDS = ("facemanifold.landmarks", "facemanifold.geometry", "scenes.blender.conventions")
@@ -35,10 +35,18 @@ class AddonBuildError(FaceManifoldError):
 
 
 def _package_dir(name: str) -> Path:
-    spec = importlib.util.find_spec(name)  # finds without importing (blender_addon imports bpy)
-    if spec is None or not spec.submodule_search_locations:
-        raise AddonBuildError(f"package {name} not found")
-    return Path(list(spec.submodule_search_locations)[0])
+    """The folder of a project package (read as files, never imported: ``scenes/blender``
+    and ``blender_addon`` import bpy)."""
+    try:
+        if name == "facemanifold":
+            return Path(__file__).resolve().parent
+        if name == "scenes":
+            return scenes_dir()
+        if name == "blender_addon":
+            return addon_dir()
+    except FileNotFoundError as exc:
+        raise AddonBuildError(str(exc)) from None
+    raise AddonBuildError(f"package {name} not found")
 
 
 def _module_file(mod: str) -> Path:

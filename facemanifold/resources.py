@@ -1,0 +1,39 @@
+"""Where the project's non-library folders are: the scene specs and Blender scene code
+(``scenes/``) and the Blender add-on sources (``blender_addon/``).
+
+In a source checkout (or an editable install) they are the repository's top-level
+folders. A wheel installs them inside this package, under ``facemanifold/_bundled/``,
+so that a user's site-packages never gets generic top-level packages named ``scenes``
+or ``blender_addon``. Their code is never imported by the library itself: the renderer
+runs ``scenes.blender.render_job`` in a child process with :func:`bundle_root` on its
+``PYTHONPATH``, and the add-on builder reads the files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def bundle_root() -> Path:
+    """The folder that holds ``scenes/`` and ``blender_addon/`` (checkout or wheel)."""
+    installed = _PACKAGE / "_bundled"
+    if (installed / "scenes" / "blender").is_dir():
+        return installed
+    checkout = _PACKAGE.parent
+    if (checkout / "scenes" / "blender").is_dir():
+        return checkout
+    raise FileNotFoundError(
+        f"facemanifold's scene code (scenes/blender/) is neither in {installed} nor in "
+        f"{checkout}: reinstall facemanifold")
+
+
+def scenes_dir() -> Path:
+    """``scenes/``: the shipped scene specs (TOML) and the Blender scene code."""
+    return bundle_root() / "scenes"
+
+
+def addon_dir() -> Path:
+    """``blender_addon/``: the Blender extension's sources and manifest."""
+    return bundle_root() / "blender_addon"
