@@ -65,6 +65,19 @@ def iter_video(path: str | os.PathLike, *, max_frames: int | None = None) -> Ite
         raise FileFormatError(f"video: no frame could be decoded from {path} (corrupt or empty)")
 
 
+def probe_video(path: str | os.PathLike) -> tuple[np.ndarray, float]:
+    """Check that a video decodes: (its first frame, BGR uint8 (H, W, 3); its fps, 25 when the
+    container records none). Raises ``FileFormatError``."""
+    import cv2
+
+    path = Path(path)
+    cap = _open(path)
+    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    cap.release()
+    first = next(iter_video(path, max_frames=1))
+    return first, (fps if fps > 0 else 25.0)
+
+
 def read_video(path: str | os.PathLike, *, max_frames: int | None = None) -> tuple[np.ndarray, VideoInfo]:
     """All frames as one array (F, H, W, 3) BGR uint8, plus ``VideoInfo``."""
     import cv2
