@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import textwrap
 from pathlib import Path
 
@@ -62,9 +63,10 @@ def test_quick_render_writes_consistent_groundtruth(quick):
         ["camera.json", "contact_sheet.png", "face.ply", "groundtruth.json", "render.json",
          "video.mp4"])
     gt = load_groundtruth(out)
-    from facemanifold.tracking.run import load_camera  # what `facemanifold track` reads
+    from facemanifold.io.camera import read_camera  # what `facemanifold track` reads
 
-    K_file, size = load_camera(out / "camera.json")
+    cam = read_camera(out / "camera.json")
+    K_file, size = cam.K, cam.image_size
     np.testing.assert_allclose(K_file, gt.camera.K, atol=1e-9)
     assert size == (320, 240)
     assert json.loads((out / "camera.json").read_text())["format"] == "facemanifold.camera"
@@ -288,7 +290,7 @@ def test_imported_face_ground_truth(quick, tmp_path):
 
 
 @pytest.mark.blender
-def test_errors_are_clear_and_leave_no_partial_outputs(quick, tmp_path, monkeypatch):
+def test_errors_are_clear_and_leave_no_partial_outputs(quick, tmp_path):
     quick_out, _ = quick
     # malformed spec: refused before Blender starts, nothing created
     bad = _spec(tmp_path, "bad", "frames = 4\n[camera]\nfocal_mm = -1\n")
@@ -307,12 +309,19 @@ def test_errors_are_clear_and_leave_no_partial_outputs(quick, tmp_path, monkeypa
     with pytest.raises(InputError, match="face.mesh: cannot import .*face.ply"):
         render_scene(spec, tmp_path / "o3", progress=False)
     assert [p.name for p in (tmp_path / "o3").iterdir()] == ["keep.txt"]
-    # the child dies hard (as Blender does without EGL): RenderError naming the signal
-    (tmp_path / "crashing_face.py").write_text("import os\ndef build_face():\n    os.abort()\n")
-    monkeypatch.setenv("PYTHONPATH", f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
-    monkeypatch.setenv("FACEMANIFOLD_FACE_BUILDER", "crashing_face")
+    # the child dies hard (as Blender does without EGL) while it builds the face: RenderError
+    # naming the signal. The child is the real job, started by a stand-in interpreter that
+    # replaces the face builder with os.abort before running it.
+    crashing = tmp_path / "crashing_python"
+    crashing.write_text(f"#!{sys.executable}\n" + textwrap.dedent("""\
+        import os, sys
+        from scenes.blender import face_builder, render_job
+        face_builder.build_face = os.abort
+        sys.exit(render_job.main(sys.argv[3:]))  # argv: -m scenes.blender.render_job ARGS
+        """))
+    crashing.chmod(0o755)
     with pytest.raises(RenderError, match="SIGABRT"):
-        render_scene(QUICK, tmp_path / "o4", progress=False)
+        render_scene(QUICK, tmp_path / "o4", progress=False, python=str(crashing))
     assert not (tmp_path / "o4").exists()
 
 

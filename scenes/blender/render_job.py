@@ -22,13 +22,17 @@ import shutil
 import sys
 import time
 import traceback
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from facemanifold.errors import FaceManifoldError, InputError
 from facemanifold.geometry import project
 from facemanifold.io.atomic import write_json
+from facemanifold.io.camera import write_camera
+from facemanifold.io.face_mesh import FaceMesh, write_face_mesh
 from facemanifold.io.groundtruth import Camera, GroundTruth, save_groundtruth
 from facemanifold.landmarks import EXPRESSIONS, IBUG68_INDICES, LANDMARK_NAMES, N_LANDMARKS
 from facemanifold.scenespec import SceneSpec, load_spec, spec_summary
@@ -58,7 +62,6 @@ MARKER_SAMPLES = 16
 # A landmark is visible unless something lies more than this far in front of it along the line
 # of sight: a corner tucked a millimetre into a lid crease still counts as seen.
 VISIBILITY_EPS_MM = 2.0
-FACE_MODULE_ENV = "FACEMANIFOLD_FACE_BUILDER"  # dev/test override of the face module
 
 
 def emit(kind: str, *parts) -> None:
@@ -81,10 +84,9 @@ def build_face_rig(spec: SceneSpec):
                 raise
             msg = str(exc).removeprefix("Error:").strip()
             raise InputError(f"face.mesh: cannot import {fs.mesh} ({msg})") from None
-    import importlib
+    from scenes.blender import face_builder
 
-    module = importlib.import_module(os.environ.get(FACE_MODULE_ENV) or "scenes.blender.face_builder")
-    return module.build_face()
+    return face_builder.build_face()
 
 
 # --------------------------------------------------------------------------- scene set-up
@@ -550,7 +552,7 @@ def render_background(scene, objects, path: Path) -> np.ndarray:
 
 def _only_these_render(scene, objects) -> bool:
     """True when ``objects`` (whose vertices bound the border) are all the geometry that renders:
-    anything else (an object a custom face module added) could move in front of the world."""
+    anything else could move in front of the world."""
     names = {ob.name for ob in objects}
     return all(ob.name in names for ob in scene.objects
                if ob.type not in ("CAMERA", "LIGHT", "ARMATURE", "EMPTY") and not ob.hide_render)
@@ -573,19 +575,42 @@ def composite_border(path: Path, background: np.ndarray, rect, compression: int)
 # --------------------------------------------------------------------------- main job
 
 
-def run_job(args) -> None:
-    t_start = time.perf_counter()
-    import bpy
-    from mathutils import Matrix
+@dataclass
+class JobScene:
+    """The set-up Blender scene of one job: what the per-frame steps need of it."""
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    spec = load_spec(args.spec).with_quality(args.quality)
-    n_frames = spec.frames if args.max_frames is None else min(spec.frames, args.max_frames)
-    render = not args.gt_only
-    scene = setup_scene(spec, spec.quality, args.markers, keep_frames=bool(args.frames_png))
+    scene: Any
+    rig: Any  # FaceRig
+    K: np.ndarray  # (3, 3) px
+    cam_pos_m: np.ndarray  # (3,) camera position, Blender world (m)
+    lights: list[dict]  # the lights used, for render.json
+    occluder: Any  # the occluder object or None
+    markers: list  # test-mode landmark markers (empty unless --markers)
+    occluders: OccluderGeometry  # everything that can hide a landmark
+
+    @property
+    def moving(self) -> list:
+        """The objects that move between frames (face and occluder)."""
+        return [ob for ob in [*self.rig.objects, self.occluder] if ob is not None]
+
+
+@dataclass
+class FrameTruth:
+    """One frame's ground truth: landmarks (n, 3) in the head and camera frames (mm), their
+    visibility (n,), and the camera-frame vertices (V, 3) of every occluding mesh."""
+
+    head: np.ndarray
+    camera: np.ndarray
+    visible: np.ndarray
+    verts_cam: np.ndarray
+
+
+def set_up_scene(spec: SceneSpec, *, markers: bool, marker_radius_mm: float,
+                 keep_frames: bool) -> JobScene:
+    """Scene, face rig, camera, world, lights, occluder and (test mode) markers."""
+    scene = setup_scene(spec, spec.quality, markers, keep_frames=keep_frames)
     rig = build_face_rig(spec)
-    if not args.markers:
+    if not markers:
         from scenes.blender.face_materials import set_skin_bump
 
         for mat in rig.skin.data.materials:
@@ -593,209 +618,288 @@ def run_job(args) -> None:
     if rig.root.parent is not None:
         raise RuntimeError("face root has a parent: its matrix_world cannot be set directly")
     cam, K = setup_camera(scene, spec)
-    setup_world(scene, spec, args.markers)
-    lights = [] if args.markers else setup_lights(scene, spec)
+    setup_world(scene, spec, markers)
+    lights = [] if markers else setup_lights(scene, spec)
     occluder = setup_occluder(scene, spec)
-    markers = setup_markers(scene, args.marker_radius_mm) if args.markers else []
-    marker_names = {m.name for m in markers}
-    if args.markers:  # only the markers render: face and occluder hidden (they still occlude rays)
+    marker_obs = setup_markers(scene, marker_radius_mm) if markers else []
+    if markers:  # only the markers render: face and occluder hidden (they still occlude rays)
         for ob in list(rig.objects) + ([occluder] if occluder is not None else []):
             ob.hide_render = True
-    cam_pos = np.array(cam.matrix_world.translation)
-    t_setup = time.perf_counter() - t_start
+    return JobScene(scene=scene, rig=rig, K=K, cam_pos_m=np.array(cam.matrix_world.translation),
+                    lights=lights, occluder=occluder, markers=marker_obs,
+                    occluders=OccluderGeometry(list(rig.objects) + [occluder]))
 
-    R_all, t_all, eul_all = spec.head_pose()
-    act_all = spec.activations()
-    occ_all = spec.occluder_positions_mm()
-    zero = dict.fromkeys(EXPRESSIONS, 0.0)
 
-    # neutral shape: frontal pose, zero activations
-    rig.set_activations(zero)
-    rig.root.matrix_world = Matrix(cv.root_matrix_world(R_all[0], t_all[0], R_CAM, T_CAM).tolist())
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    neutral = np.asarray(rig.landmarks_head_mm(depsgraph), dtype=float)
+def neutral_shape(js: JobScene, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``S0`` (n, 3) head-frame mm: the landmarks with every activation at zero (head at the
+    pose R, t mm)."""
+    import bpy
 
-    frames_dir = out / "frames"
-    background = None
-    if render:
-        frames_dir.mkdir(exist_ok=True)
-        moving = [ob for ob in [*rig.objects, occluder] if ob is not None]
-        if not args.markers and not args.full_frames and _only_these_render(scene, moving):
-            background = render_background(scene, moving, frames_dir / "background.png")
-    border_px = 0  # rendered pixels (a full frame counts W x H)
-    L2, L3c, L3h, VIS = [], [], [], []
-    t_gt = t_render = 0.0
-    occ_geom = OccluderGeometry(list(rig.objects) + [occluder])
-    vis_disagree = 0
-    render_times: list[float] = []
-    render_cpu: list[float] = []  # process CPU seconds (all threads): robust on a busy machine
-    cpu_gt = 0.0
+    js.rig.set_activations(dict.fromkeys(EXPRESSIONS, 0.0))
+    js.rig.root.matrix_world = _root_matrix(R, t)
+    return np.asarray(js.rig.landmarks_head_mm(bpy.context.evaluated_depsgraph_get()), dtype=float)
+
+
+def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
+                       activations: np.ndarray, occluder_mm: np.ndarray | None, *,
+                       cross_check: bool) -> tuple[FrameTruth, float, int]:
+    """Pose frame ``f`` (head pose R, t mm; activations (8,); occluder centre, camera mm)
+    and read its ground truth. With ``cross_check`` the landmarks are checked against the
+    evaluated skin and the visibility against Blender's ray caster. Returns (truth, the
+    landmark self-check error in mm (0 without the check), visibility disagreements)."""
+    import bpy
+
+    rig = js.rig
+    rig.root.matrix_world = _root_matrix(R, t)
+    rig.set_activations({e: float(activations[k]) for k, e in enumerate(EXPRESSIONS)})
+    if js.occluder is not None:
+        js.occluder.location = cv.camera_to_world_m(occluder_mm[None], R_CAM, T_CAM)[0].tolist()
+    js.scene.frame_current = f
+    depsgraph = bpy.context.evaluated_depsgraph_get()  # evaluates drivers / shape keys
+    X_head = np.asarray(rig.landmarks_head_mm(depsgraph), dtype=float)
+    X_cam = X_head @ R.T + t
+    X_world = cv.camera_to_world_m(X_cam, R_CAM, T_CAM)
     self_check_mm = 0.0
-    c_loop = time.process_time()  # (process_time is slow with Blender's threads: not per frame)
-    for f in range(n_frames):
-        t0 = time.perf_counter()
-        R, t = R_all[f], t_all[f]
-        rig.root.matrix_world = Matrix(cv.root_matrix_world(R, t, R_CAM, T_CAM).tolist())
-        rig.set_activations({e: float(act_all[f, k]) for k, e in enumerate(EXPRESSIONS)})
-        if occluder is not None:
-            occluder.location = cv.camera_to_world_m(occ_all[f][None], R_CAM, T_CAM)[0].tolist()
-        scene.frame_current = f
-        depsgraph = bpy.context.evaluated_depsgraph_get()  # evaluates drivers / shape keys
-        X_head = np.asarray(rig.landmarks_head_mm(depsgraph), dtype=float)
-        X_cam = X_head @ R.T + t
-        X_world = cv.camera_to_world_m(X_cam, R_CAM, T_CAM)
-        if f == 0 or f == n_frames - 1:  # the rig must agree with the pose we wrote
-            direct = _skin_world_landmarks_m(rig, depsgraph)
-            self_check_mm = max(self_check_mm, float(np.abs(direct - X_world).max() / cv.M_PER_MM))
-            if self_check_mm > 0.05:
-                raise RuntimeError(f"frame {f}: landmarks_head_mm() disagrees with the evaluated skin "
-                                   f"by {self_check_mm:.3f} mm (root transform not the head frame?)")
-        if markers:
-            for m, p in zip(markers, X_world):
-                m.location = p.tolist()
-            depsgraph = bpy.context.evaluated_depsgraph_get()
-        V_occ, T_occ = occ_geom.camera_frame(depsgraph, R_CAM, T_CAM)
-        vis = ~occluded_by_triangles(X_cam, V_occ, T_occ)
-        if f == 0 or f == n_frames - 1:
-            ref = visibility_raycast(scene, depsgraph, X_world, cam_pos, marker_names)
-            vis_disagree += int(np.sum(ref != vis))
-        L2.append(project(X_cam, K))
-        L3c.append(X_cam)
-        L3h.append(X_head)
-        VIS.append(vis)
-        t1 = time.perf_counter()
-        t_gt += t1 - t0
-        if render:
-            c1 = time.process_time()
-            rect = None
-            if background is not None:
-                rect = border_rect(V_occ, K, spec.camera.width, spec.camera.height)
-                set_border(scene, rect)
-            scene.render.filepath = str(frames_dir / f"{f:05d}.png")
-            bpy.ops.render.render(write_still=True)
-            if rect is not None:
-                composite_border(frames_dir / f"{f:05d}.png", background, rect,
-                                 1 if args.frames_png else 0)
-                border_px += (rect[1] - rect[0] + 1) * (rect[3] - rect[2] + 1)
-            else:
-                border_px += spec.camera.width * spec.camera.height
-            render_times.append(time.perf_counter() - t1)
-            render_cpu.append(time.process_time() - c1)
-            t_render += render_times[-1]
-        emit("progress", f + 1, n_frames)
-    if not render:  # CPU seconds of the ground-truth loop (robust on a busy machine)
-        cpu_gt = time.process_time() - c_loop
+    if cross_check:  # the rig must agree with the pose we wrote
+        direct = _skin_world_landmarks_m(rig, depsgraph)
+        self_check_mm = float(np.abs(direct - X_world).max() / cv.M_PER_MM)
+        if self_check_mm > 0.05:
+            raise RuntimeError(f"frame {f}: landmarks_head_mm() disagrees with the evaluated skin "
+                               f"by {self_check_mm:.3f} mm (root transform not the head frame?)")
+    if js.markers:
+        for m, p in zip(js.markers, X_world):
+            m.location = p.tolist()
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+    V_occ, T_occ = js.occluders.camera_frame(depsgraph, R_CAM, T_CAM)
+    vis = ~occluded_by_triangles(X_cam, V_occ, T_occ)
+    disagree = 0
+    if cross_check:
+        ref = visibility_raycast(js.scene, depsgraph, X_world, js.cam_pos_m,
+                                 {m.name for m in js.markers})
+        disagree = int(np.sum(ref != vis))
+    return FrameTruth(head=X_head, camera=X_cam, visible=vis, verts_cam=V_occ), self_check_mm, disagree
 
-    verts, faces = rig.neutral_mesh_head_mm()
-    lm_idx = [int(i) for i in np.asarray(rig.landmark_vertex_indices)]
-    lm68 = getattr(rig, "lm68_vertex_indices", None)
-    lm68 = None if lm68 is None else [int(i) for i in np.asarray(lm68)]
-    gt = GroundTruth(
+
+def _root_matrix(R: np.ndarray, t: np.ndarray):
+    from mathutils import Matrix
+
+    return Matrix(cv.root_matrix_world(R, t, R_CAM, T_CAM).tolist())
+
+
+def render_frame(js: JobScene, path: Path, verts_cam: np.ndarray, background: np.ndarray | None,
+                 compression: int) -> int:
+    """Render the posed frame to the PNG ``path``: only the border around ``verts_cam`` (V, 3)
+    composited onto ``background`` when there is one, else the full frame. Returns the
+    number of pixels path traced."""
+    import bpy
+
+    scene = js.scene
+    W, H = scene.render.resolution_x, scene.render.resolution_y
+    rect = border_rect(verts_cam, js.K, W, H) if background is not None else None
+    if background is not None:
+        set_border(scene, rect)
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    if rect is None:
+        return W * H
+    composite_border(path, background, rect, compression)
+    return (rect[1] - rect[0] + 1) * (rect[3] - rect[2] + 1)
+
+
+def ground_truth(spec: SceneSpec, js: JobScene, neutral: np.ndarray, truths: list[FrameTruth],
+                 head_pose: tuple[np.ndarray, np.ndarray, np.ndarray], activations: np.ndarray,
+                 *, markers: bool) -> GroundTruth:
+    """The job's :class:`GroundTruth` from its per-frame truths and the spec's head pose
+    (R (F, 3, 3), t (F, 3) mm, euler (F, 3) deg) and activations (F, 8)."""
+    n_frames = len(truths)
+    R_all, t_all, eul_all = head_pose
+    lm68 = getattr(js.rig, "lm68_vertex_indices", None)
+    return GroundTruth(
         image_size=(spec.camera.width, spec.camera.height),
         fps=spec.fps,
-        camera=Camera(K=K, R=R_CAM, t=T_CAM),
+        camera=Camera(K=js.K, R=R_CAM, t=T_CAM),
         landmark_names=list(LANDMARK_NAMES),
         ibug68=list(IBUG68_INDICES),
         expressions=list(EXPRESSIONS),
         neutral_shape=neutral,
         frame_index=np.arange(n_frames),
-        landmarks_2d=np.stack(L2),
-        landmarks_3d_camera=np.stack(L3c),
-        landmarks_3d_head=np.stack(L3h),
-        visible=np.stack(VIS),
+        landmarks_2d=np.stack([project(tr.camera, js.K) for tr in truths]),
+        landmarks_3d_camera=np.stack([tr.camera for tr in truths]),
+        landmarks_3d_head=np.stack([tr.head for tr in truths]),
+        visible=np.stack([tr.visible for tr in truths]),
         head_R=R_all[:n_frames],
         head_t=t_all[:n_frames],
         euler_deg=eul_all[:n_frames],
-        activations=act_all[:n_frames],
+        activations=activations[:n_frames],
         extra={
             "world_frame": "Blender world in mm: X right, Y forward (depth), Z up; "
                            "camera at the origin looking along +Y",
-            "face_landmark_vertices": lm_idx,
-            **({"face_ibug68_vertices": lm68} if lm68 is not None else {}),
-            "scene": {"name": spec.name, "seed": spec.seed, "markers": bool(args.markers)},
+            "face_landmark_vertices": [int(i) for i in np.asarray(js.rig.landmark_vertex_indices)],
+            **({"face_ibug68_vertices": [int(i) for i in np.asarray(lm68)]}
+               if lm68 is not None else {}),
+            "scene": {"name": spec.name, "seed": spec.seed, "markers": bool(markers)},
         },
     )
-    save_groundtruth(out / "groundtruth.json", gt)
-    # the calibration a tracker needs next to video.mp4 (`facemanifold track` reads it)
-    from facemanifold.tracking.run import write_camera
 
-    write_camera(out / "camera.json", K, (spec.camera.width, spec.camera.height))
-    write_face_ply(out / "face.ply", np.asarray(verts, float), np.asarray(faces), lm_idx, lm68)
 
-    t_video = 0.0
+def write_mesh_and_camera(out: Path, spec: SceneSpec, js: JobScene) -> None:
+    """``face.ply`` (the neutral mesh, head frame mm, with its landmark vertices) and
+    ``camera.json`` (the calibration a tracker needs next to video.mp4)."""
+    verts, faces = js.rig.neutral_mesh_head_mm()
+    lm68 = getattr(js.rig, "lm68_vertex_indices", None)
+    write_camera(out / "camera.json", js.K, (spec.camera.width, spec.camera.height))
+    write_face_mesh(out / "face.ply", FaceMesh(
+        vertices=np.asarray(verts, float), faces=np.asarray(faces),
+        landmark_vertices=np.asarray(js.rig.landmark_vertex_indices, dtype=np.int64),
+        ibug68_vertices=None if lm68 is None else np.asarray(lm68, dtype=np.int64)))
+
+
+def write_video_and_sheet(out: Path, spec: SceneSpec, gt: GroundTruth, frames_dir: Path | None,
+                          *, keep_frames: bool) -> float:
+    """``video.mp4`` from the frame PNGs in ``frames_dir`` (None: ground truth only, no
+    video) and ``contact_sheet.png`` (landmarks on the frames, or on black frames).
+    Returns the video encoding time (s)."""
     from facemanifold.viz.contact_sheet import pick_frames, write_contact_sheet
 
-    picks = pick_frames(n_frames)
-    if render:
-        t0 = time.perf_counter()
-        from facemanifold.io.video import write_video
-
-        pngs = [frames_dir / f"{f:05d}.png" for f in range(n_frames)]
-        write_video(out / "video.mp4", pngs, spec.fps)
-        t_video = time.perf_counter() - t0
+    picks = pick_frames(gt.n_frames)
+    t_video = 0.0
+    if frames_dir is not None:
         import cv2
 
+        from facemanifold.io.video import write_video
+
+        t0 = time.perf_counter()
+        pngs = [frames_dir / f"{f:05d}.png" for f in range(gt.n_frames)]
+        write_video(out / "video.mp4", pngs, spec.fps)
+        t_video = time.perf_counter() - t0
         images = [cv2.imread(str(pngs[f])) for f in picks]
-    else:  # ground truth only: landmarks on a black frame
+    else:
         images = [np.zeros((spec.camera.height, spec.camera.width, 3), np.uint8) for _ in picks]
     write_contact_sheet(out / "contact_sheet.png", images, [gt.landmarks_2d[f] for f in picks],
                         [gt.visible[f] for f in picks], [f"frame {f}" for f in picks])
-    if render and not args.frames_png:
+    if frames_dir is not None and not keep_frames:
         shutil.rmtree(frames_dir)
+    return t_video
 
-    write_json(out / "render.json", {
+
+@dataclass
+class LoopStats:
+    """What the frame loop measured, for render.json (seconds unless noted)."""
+
+    ground_truth_s: float = 0.0
+    render_s: float = 0.0
+    render_frames_s: list[float] = field(default_factory=list)
+    #: process CPU seconds per rendered frame (all threads): robust on a busy machine
+    render_frames_cpu_s: list[float] = field(default_factory=list)
+    ground_truth_cpu_s: float = 0.0  # the whole loop's CPU time, without rendering only
+    rendered_px: int = 0  # path traced pixels (a full frame counts W x H)
+    self_check_mm: float = 0.0
+    visibility_disagreements: int = 0  # numpy test vs scene.ray_cast, first and last frame
+
+
+def run_frames(js: JobScene, spec: SceneSpec, n_frames: int, frames_dir: Path | None,
+               background: np.ndarray | None, compression: int
+               ) -> tuple[list[FrameTruth], LoopStats]:
+    """Per frame: pose the scene, read its ground truth and, with a ``frames_dir``, render
+    it to ``frames_dir/NNNNN.png``."""
+    R_all, t_all, _ = spec.head_pose()
+    act_all = spec.activations()
+    occ_all = spec.occluder_positions_mm()
+    truths: list[FrameTruth] = []
+    st = LoopStats()
+    c_loop = time.process_time()  # (process_time is slow with Blender's threads: not per frame)
+    for f in range(n_frames):
+        t0 = time.perf_counter()
+        truth, check_mm, disagree = frame_ground_truth(
+            js, f, R_all[f], t_all[f], act_all[f], occ_all[f] if js.occluder is not None else None,
+            cross_check=f == 0 or f == n_frames - 1)
+        st.self_check_mm = max(st.self_check_mm, check_mm)
+        st.visibility_disagreements += disagree
+        truths.append(truth)
+        t1 = time.perf_counter()
+        st.ground_truth_s += t1 - t0
+        if frames_dir is not None:
+            c1 = time.process_time()
+            st.rendered_px += render_frame(js, frames_dir / f"{f:05d}.png", truth.verts_cam,
+                                           background, compression)
+            st.render_frames_s.append(time.perf_counter() - t1)
+            st.render_frames_cpu_s.append(time.process_time() - c1)
+            st.render_s += st.render_frames_s[-1]
+        emit("progress", f + 1, n_frames)
+    if frames_dir is None:
+        st.ground_truth_cpu_s = time.process_time() - c_loop
+    return truths, st
+
+
+def render_info(args, spec: SceneSpec, js: JobScene, n_frames: int, st: LoopStats, *,
+                border_render: bool, t_setup: float, t_video: float, t_start: float) -> dict:
+    """The content of render.json."""
+    import bpy
+
+    render = not args.gt_only
+    return {
         "spec": spec_summary(spec),
         "quality": spec.quality,
         "seed": spec.seed,
         "frames": n_frames,
         "gt_only": bool(args.gt_only),
         "markers": bool(args.markers),
-        "samples": int(scene.cycles.samples),
+        "samples": int(js.scene.cycles.samples),
         "skin_bump": None if args.markers else QUALITY[spec.quality]["skin_bump"],
-        "threads": int(scene.render.threads),
-        "lights": lights,
+        "threads": int(js.scene.render.threads),
+        "lights": js.lights,
         "bpy_version": bpy.app.version_string,
         "timings_s": {
             "setup": t_setup,
-            "ground_truth_total": t_gt,
-            "ground_truth_per_frame": t_gt / n_frames,
-            "render_total": t_render,
-            "render_per_frame": t_render / n_frames if render else None,
-            "render_frames": [round(x, 4) for x in render_times],
-            "render_frames_cpu": [round(x, 4) for x in render_cpu],
-            "ground_truth_cpu_per_frame": cpu_gt / n_frames if not render else None,
+            "ground_truth_total": st.ground_truth_s,
+            "ground_truth_per_frame": st.ground_truth_s / n_frames,
+            "render_total": st.render_s,
+            "render_per_frame": st.render_s / n_frames if render else None,
+            "render_frames": [round(x, 4) for x in st.render_frames_s],
+            "render_frames_cpu": [round(x, 4) for x in st.render_frames_cpu_s],
+            "ground_truth_cpu_per_frame": st.ground_truth_cpu_s / n_frames if not render else None,
             "video_encode": t_video,
             "total": time.perf_counter() - t_start,
         },
-        "border_render": background is not None,
+        "border_render": border_render,
         # share of the frames' pixels that were path traced (1.0 without the border render)
-        "rendered_pixel_share": (border_px / (n_frames * spec.camera.width * spec.camera.height)
+        "rendered_pixel_share": (st.rendered_px / (n_frames * spec.camera.width * spec.camera.height)
                                  if render else None),
-        "self_check_max_mm": self_check_mm,
-        "visibility_raycast_disagreements": vis_disagree,  # numpy test vs scene.ray_cast, 2 frames
+        "self_check_max_mm": st.self_check_mm,
+        "visibility_raycast_disagreements": st.visibility_disagreements,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-    })
+    }
 
 
-def write_face_ply(path: Path, verts_mm: np.ndarray, faces: np.ndarray, landmark_idx: list[int],
-                   ibug68_idx: list[int] | None = None) -> None:
-    """Neutral mesh in head coordinates (mm); per-vertex ``landmark`` = position in the 42 or -1,
-    and header comments listing the 42 (and, if known, the 68 iBUG) vertex indices."""
-    import trimesh
-
-    from facemanifold.io.atomic import write_bytes
-
-    mesh = trimesh.Trimesh(verts_mm, faces, process=False)
-    lab = np.full(len(verts_mm), -1, np.int32)
-    lab[np.asarray(landmark_idx)] = np.arange(len(landmark_idx), dtype=np.int32)
-    mesh.vertex_attributes["landmark"] = lab
-    data = mesh.export(file_type="ply")
-    lines = ["comment facemanifold face: head frame, mm",
-             "comment landmark_vertex_indices " + " ".join(str(i) for i in landmark_idx)]
-    if ibug68_idx is not None:
-        lines.append("comment ibug68_vertex_indices " + " ".join(str(i) for i in ibug68_idx))
-    head, sep, rest = data.partition(b"\nelement vertex")
-    write_bytes(path, head + b"\n" + "\n".join(lines).encode("ascii") + sep + rest)
+def run_job(args) -> None:
+    """Set up the scene, run the frames (ground truth, rendering), then write the outputs
+    into ``args.out`` (module docstring)."""
+    t_start = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = load_spec(args.spec).with_quality(args.quality)
+    n_frames = spec.frames if args.max_frames is None else min(spec.frames, args.max_frames)
+    js = set_up_scene(spec, markers=args.markers, marker_radius_mm=args.marker_radius_mm,
+                      keep_frames=bool(args.frames_png))
+    t_setup = time.perf_counter() - t_start
+    R_all, t_all, eul_all = spec.head_pose()
+    neutral = neutral_shape(js, R_all[0], t_all[0])
+    frames_dir = None if args.gt_only else out / "frames"
+    background = None
+    if frames_dir is not None:
+        frames_dir.mkdir(exist_ok=True)
+        if not args.markers and not args.full_frames and _only_these_render(js.scene, js.moving):
+            background = render_background(js.scene, js.moving, frames_dir / "background.png")
+    truths, stats = run_frames(js, spec, n_frames, frames_dir, background,
+                               1 if args.frames_png else 0)
+    gt = ground_truth(spec, js, neutral, truths, (R_all, t_all, eul_all), spec.activations(),
+                      markers=args.markers)
+    save_groundtruth(out / "groundtruth.json", gt)
+    write_mesh_and_camera(out, spec, js)
+    t_video = write_video_and_sheet(out, spec, gt, frames_dir, keep_frames=bool(args.frames_png))
+    write_json(out / "render.json", render_info(
+        args, spec, js, n_frames, stats, border_render=background is not None, t_setup=t_setup,
+        t_video=t_video, t_start=t_start))
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
