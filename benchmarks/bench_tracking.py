@@ -78,19 +78,24 @@ def _stage_rows(trk, n: int, suffix: str) -> list[dict]:
 def run_real(render: str | os.PathLike, model: str | os.PathLike,
              detectors: str | os.PathLike | None = None, frames: int | None = 150) -> list[dict]:
     """Rows for the real tracker + Tensor Voting model on a rendered video (see module doc)."""
+    import trimesh
+
+    from facemanifold.io.camera import read_camera
+    from facemanifold.io.face_mesh import read_face_mesh
     from facemanifold.io.video import iter_video
-    from facemanifold.tracking.backproject import FaceSurface, load_face_mesh
+    from facemanifold.tracking import load_prior
+    from facemanifold.tracking.backproject import FaceSurface
     from facemanifold.tracking.detectors import LandmarkDetectors
-    from facemanifold.tracking.run import load_camera, load_prior, ply_landmarks
     from facemanifold.tracking.tracker import Tracker
 
     render, model = Path(render), Path(model)
     detectors = Path(detectors) if detectors else model.parent / "detectors.npz"
-    K, _ = load_camera(render / "camera.json")
-    mesh = load_face_mesh(render / "face.ply")
+    K = read_camera(render / "camera.json").K
+    face = read_face_mesh(render / "face.ply")
     prior, S0_model = load_prior(model)
-    S0 = ply_landmarks(render / "face.ply", mesh)
-    surface = FaceSurface(mesh, S0 if S0 is not None else S0_model)
+    S0 = face.neutral_shape
+    surface = FaceSurface(trimesh.Trimesh(face.vertices, face.faces, process=False),
+                          S0 if S0 is not None else S0_model)
     det = LandmarkDetectors.load(detectors)
     trk = Tracker(det, surface, K, prior)
     # count the tracker's prior calls (its prior may wrap the model, e.g. the grouped one)

@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from facemanifold.evaluation.tracking import evaluate_tracking  # noqa: E402
 from facemanifold.io.atomic import write_json, write_text  # noqa: E402
-from facemanifold.tracking.run import track_file  # noqa: E402
+from facemanifold.tracking import track_video  # noqa: E402
 
 COLUMNS = ("condition", "prior", "lost_frames", "mean_px", "p95_px", "rotation_deg",
            "translation_mm", "accuracy", "min_pearson_activation", "blink_f1_left",
@@ -102,9 +102,9 @@ def main(argv: list[str] | None = None) -> int:
         for prior in args.priors.split(","):
             t0 = time.perf_counter()
             track_dir = args.out / cond / prior
-            summary = track_file(render / "video.mp4", track_dir / "track", detectors=detectors,
-                                 model=args.model, max_frames=args.max_frames, overlay=False,
-                                 prior=prior)
+            summary = track_video(render / "video.mp4", track_dir / "track", detectors=detectors,
+                                  model=args.model, max_frames=args.max_frames, overlay=False,
+                                  prior=prior)
             m = evaluate_tracking(track_dir / "track", render, track_dir / "eval")
             rows.append(row_of(cond, prior, summary, m))
             print(f"[compare] {cond}/{prior}: {time.perf_counter() - t0:.0f} s", flush=True)

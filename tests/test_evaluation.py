@@ -14,7 +14,7 @@ import pytest
 from facemanifold.cli import main
 from facemanifold.io.groundtruth import load_groundtruth
 from facemanifold.landmarks import EXPRESSIONS
-from facemanifold.manifold.data import TRACK_COLUMNS, load_sequence
+from facemanifold.manifold.data import load_sequence
 from facemanifold.manifold.synthetic import synthetic_render
 
 
@@ -133,34 +133,35 @@ def test_tracked_source(renders, tmp_path, capsys):
     # no track.csv: a clear error, exit code 1
     assert main(["train", *map(str, train), "--source", "tracked", "--out", str(tmp_path / "m.npz")]) == 1
     assert "track.csv" in capsys.readouterr().err
-    # a track.csv with the back-projected landmarks (here: the ground truth + noise)
+    # a track.csv with the back-projected landmarks in the tracker's columns: camera-frame
+    # landmarks and the head pose (here: the ground truth + noise; frame 3 lost)
+    from facemanifold.geometry import rotation_to_rodrigues
+    from facemanifold.io.track import POSE_COLUMNS, landmark_3d_columns
+
     gt = load_groundtruth(train[0])
+
+    def write_tracked(S, success):
+        with open(train[0] / "track.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["frame", "success", *POSE_COLUMNS, *landmark_3d_columns()])
+            for i in range(gt.n_frames):
+                u, _, vt = np.linalg.svd(gt.head_R[i])  # the JSON's 6-decimal R, re-orthonormalised
+                R = u @ vt
+                cam = S[i] @ R.T + gt.head_t[i]
+                w.writerow([i, int(success[i]), *gt.head_t[i], *rotation_to_rodrigues(R),
+                            *cam[:, 0], *cam[:, 1], *cam[:, 2]])
+
     S = gt.landmarks_3d_head + np.random.default_rng(0).normal(0, 0.05, gt.landmarks_3d_head.shape)
-    with open(train[0] / "track.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["frame", "success", *TRACK_COLUMNS])
-        for i in range(gt.n_frames):
-            w.writerow([i, int(i != 3), *S[i].ravel()])
+    write_tracked(S, np.arange(gt.n_frames) != 3)
     seq = load_sequence(train[0], "tracked")
     assert seq.X.shape == (gt.n_frames - 1, 126) and 3 not in seq.frames
     assert np.abs(seq.X - np.delete(gt.deformations(), 3, axis=0)).max() < 0.5
-    # the tracker's own columns: camera-frame landmarks and the head pose
-    from facemanifold.geometry import rotation_to_rodrigues
-    from facemanifold.manifold.data import CAMERA_COLUMNS, POSE_COLUMNS
-
-    with open(train[0] / "track.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["frame", "success", *POSE_COLUMNS, *CAMERA_COLUMNS])
-        for i in range(gt.n_frames):
-            u, _, vt = np.linalg.svd(gt.head_R[i])  # the JSON's 6-decimal R, re-orthonormalised
-            R = u @ vt
-            cam = gt.landmarks_3d_head[i] @ R.T + gt.head_t[i]
-            w.writerow([i, 1, *gt.head_t[i], *rotation_to_rodrigues(R),
-                        *cam[:, 0], *cam[:, 1], *cam[:, 2]])
+    # exact landmarks come back exactly
+    write_tracked(gt.landmarks_3d_head, np.ones(gt.n_frames, bool))
     seq = load_sequence(train[0], "tracked")
     assert np.abs(seq.X - gt.deformations()).max() < 1e-3
     (train[0] / "track.csv").write_text("frame,success,pose_Tx\n0,1,3\n")
-    with pytest.raises(Exception, match="lm3d_head_x_<k>"):
+    with pytest.raises(Exception, match="missing columns: pose_Ty"):
         load_sequence(train[0], "tracked")
     (train[0] / "track.csv").unlink()
 

@@ -51,9 +51,9 @@ def test_version_and_help():
     )
     assert out.returncode == 0 and facemanifold.__version__ in out.stdout
     parser = build_parser()
-    for name in COMMANDS:
+    for name in COMMANDS:  # module names; the subcommand spells "_" as "-"
         with pytest.raises(SystemExit) as exc:
-            parser.parse_args([name, "--help"])
+            parser.parse_args([name.replace("_", "-"), "--help"])
         assert exc.value.code == 0
 
 

@@ -8,7 +8,8 @@ import trimesh
 
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.geometry import euler_to_rotation, intrinsics, project_head
-from facemanifold.tracking.backproject import FaceSurface, backproject_landmarks, load_face_mesh
+from facemanifold.io.face_mesh import read_face_mesh
+from facemanifold.tracking.backproject import FaceSurface, backproject_landmarks
 from facemanifold.tracking.synthetic import SyntheticFace
 
 K = intrinsics(500.0, 320, 240)
@@ -67,14 +68,14 @@ def test_mismatch_and_bad_files(surface, tmp_path):
     with pytest.raises(InputError):
         surface.backproject(np.zeros((41, 2)), np.eye(3), np.array([0, 0, 500.0]), K)
     with pytest.raises(FileFormatError):
-        load_face_mesh(tmp_path / "missing.ply")
+        read_face_mesh(tmp_path / "missing.ply")
     bad = tmp_path / "bad.ply"
     bad.write_text("not a mesh")
     with pytest.raises(FileFormatError):
-        load_face_mesh(bad)
+        read_face_mesh(bad)
     good = tmp_path / "face.ply"
     surface.mesh.export(good)
-    assert len(load_face_mesh(good).faces) == len(surface.mesh.faces)
+    assert len(read_face_mesh(good).faces) == len(surface.mesh.faces)
 
 
 def test_far_hit_through_a_hole_is_rejected():

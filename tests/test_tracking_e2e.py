@@ -192,12 +192,26 @@ def test_module_entry_point_help():
     assert r.returncode == 0 and "--detectors" in r.stdout
 
 
+def test_cli_and_tracking_package_import_cheaply():
+    """--help needs no OpenCV or trimesh: the tracking package loads its API on first use."""
+    code = ("import sys; from facemanifold.cli import build_parser; build_parser(); "
+            "import facemanifold.tracking as t; assert t.DETECTOR_TRAINING_FRAMES > 0; "
+            "sys.exit(sorted(m for m in ('cv2', 'trimesh') if m in sys.modules) or 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    import facemanifold.tracking as tracking
+
+    assert all(getattr(tracking, name) is not None for name in tracking.__all__)
+    with pytest.raises(AttributeError):
+        tracking.track_file  # noqa: B018 - the old name is gone
+
+
 @pytest.mark.blender
 def test_tracks_blender_quick_render(tmp_path, blender_env):
     """The renderer's quick scene: train detectors on it, track it from pixels (a smoke test
     of the real data path: face.ply landmark vertices, camera.json, mp4 decoding)."""
+    from facemanifold.io.camera import write_camera
     from facemanifold.io.groundtruth import load_groundtruth
-    from facemanifold.tracking.run import write_camera
 
     rdir = tmp_path / "quick"
     assert main(["render", "scenes/quick.toml", "--out", str(rdir), "--no-progress"]) == 0
@@ -265,7 +279,7 @@ def test_load_prior_kinds(tmp_path):
     from _manifold_fixtures import synthetic_model
 
     from facemanifold.errors import InputError
-    from facemanifold.tracking.run import load_prior
+    from facemanifold.tracking import load_prior
     from facemanifold.tracking.tracker import NoPrior, SubspacePrior
 
     model = synthetic_model()

@@ -14,7 +14,7 @@ from facemanifold import __version__
 from facemanifold.errors import FaceManifoldError
 
 #: Subcommand modules under ``facemanifold.cli``, in the order ``--help`` lists them.
-COMMANDS: tuple[str, ...] = ("demo", "figure4", "render", "addon", "train", "evaluate", "synthesize", "track")
+COMMANDS: tuple[str, ...] = ("demo", "figure4", "render", "addon", "train", "evaluate", "synthesize", "track", "train_detectors")
 
 
 def build_parser() -> argparse.ArgumentParser:

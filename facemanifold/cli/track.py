@@ -1,12 +1,14 @@
 """``facemanifold track``: 3-D face tracking and expression inference (paper Algorithm 3)
 from the video's pixels, the expression model, the neutral face mesh and the camera
-intrinsics; and ``facemanifold train-detectors``: the per-landmark detectors it needs."""
+intrinsics."""
 
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
+
+from facemanifold.tracking import PRIORS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,10 +22,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("video", type=Path, help="video file (e.g. a render's video.mp4)")
     p.add_argument("--model", required=True,
                    help="expression model (.npz from `facemanifold train`), or 'none' for no prior")
-    p.add_argument("--prior", choices=("tv", "spca", "none"), default="tv",
+    p.add_argument("--prior", choices=PRIORS, default="tv",
                    help="shape prior: the model's Tensor Voting manifolds (default), shrinkage "
                         "PCA (eq. 13, 90%% energy) fitted to the model's training samples, or "
-                        "none (the comparison of issue 5)")
+                        "none")
     p.add_argument("--detectors", type=Path, default=None,
                    help="landmark detectors (.npz from `facemanifold train-detectors`; default: "
                         "detectors.npz next to the model)")
@@ -41,28 +43,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.set_defaults(func=run)
 
-    q = sub.add_parser(
-        "train-detectors",
-        help="train the tracker's per-landmark detectors on rendered folders",
-        description="Reads RENDER_DIR/video.mp4 and RENDER_DIR/groundtruth.json (2-D landmarks, "
-                    "yaw, visibility) and writes the detectors as NPZ (no pickles).",
-    )
-    q.add_argument("render_dirs", nargs="+", type=Path, metavar="RENDER_DIR")
-    q.add_argument("--out", required=True, type=Path, help="detectors .npz to write")
-    q.add_argument("--method", choices=("linear", "boost"), default="linear",
-                   help="linear patch experts (default; measured better) or Real AdaBoost")
-    q.add_argument("--views", type=int, choices=(1, 3), default=3, help="yaw bins (default 3)")
-    q.add_argument("--max-frames", type=int, default=1000,
-                   help="training frames in all (evenly spaced; default %(default)s, as the "
-                        "demo; its 864 frames at 640x480 take about 3.5 GB of memory)")
-    q.set_defaults(func=run_train)
-
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from facemanifold.errors import InputError
-    from facemanifold.tracking.run import open_video, parse_K, track_file
+    from facemanifold.io.camera import parse_K
+    from facemanifold.io.video import probe_video
+    from facemanifold.tracking import track_video
 
     K = None
     if args.K:
@@ -70,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.focal_px is not None:
         if not args.focal_px > 0:
             raise InputError(f"--focal-px must be > 0, got {args.focal_px}")
-        first, _ = open_video(args.video)
+        first, _ = probe_video(args.video)
         h, w = first.shape[:2]
         K = np.array([[args.focal_px, 0, w / 2 - 0.5], [0, args.focal_px, h / 2 - 0.5], [0, 0, 1]])
     if args.max_frames is not None and args.max_frames < 1:
@@ -82,18 +70,9 @@ def run(args: argparse.Namespace) -> int:
         detectors = Path(args.model).parent / "detectors.npz"
         if not detectors.is_file():
             raise InputError(f"no detectors: {detectors} not found; pass --detectors")
-    summary = track_file(args.video, args.out, detectors=detectors, model=args.model,
-                         face=args.face, K=K, camera=args.camera, max_frames=args.max_frames,
-                         overlay=not args.no_overlay, progress=args.progress, prior=args.prior)
+    summary = track_video(args.video, args.out, detectors=detectors, model=args.model,
+                          face=args.face, K=K, camera=args.camera, max_frames=args.max_frames,
+                          overlay=not args.no_overlay, progress=args.progress, prior=args.prior)
     keys = ("n_frames", "success_rate", "lost_frames", "tracking_fps")
     print(json.dumps({k: summary[k] for k in keys}))
-    return 0
-
-
-def run_train(args: argparse.Namespace) -> int:
-    from facemanifold.tracking.run import train_detectors_from_renders
-
-    info = train_detectors_from_renders(args.render_dirs, args.out, method=args.method,
-                                        n_views=args.views, max_frames=args.max_frames)
-    print(json.dumps(info))
     return 0

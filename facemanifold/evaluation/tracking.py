@@ -31,14 +31,15 @@ from facemanifold.errors import FileFormatError
 from facemanifold.evaluation._common import pyplot, save_figure, write_json
 from facemanifold.geometry import rodrigues, rotation_angle_deg
 from facemanifold.io.groundtruth import load_groundtruth
-from facemanifold.io.track import read_track_csv
-from facemanifold.landmarks import N_LANDMARKS, OUTER_EYE_CORNERS
+from facemanifold.io.track import read_track, read_track_csv
+from facemanifold.landmarks import OUTER_EYE_CORNERS
 
 NME_MAX = 0.08
 
 
 def load_track(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """``track.csv`` (a file or a track folder) -> columns as float arrays."""
+    """``track.csv`` columns as float arrays, for facemanifold/report.py until it reads
+    :func:`facemanifold.io.track.read_track`; delete then."""
     return read_track_csv(path, ["frame", "success", "pose_Tx", "pose_Rx", "x_0", "X_0"])
 
 
@@ -79,22 +80,21 @@ def _stats(x: np.ndarray) -> dict:
 def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLike,
                       out: str | os.PathLike, *, plots: bool = True) -> dict:
     """Compute the metrics and plots; returns the metrics dict (also ``out/metrics.json``)."""
-    tr = load_track(track_dir)
+    tr = read_track(track_dir)
     gt = load_groundtruth(render_dir)
     out = Path(out)
-    n = min(len(tr["frame"]), gt.n_frames)
+    n = min(tr.n_frames, gt.n_frames)
     if n == 0:
         raise FileFormatError("no frames in common between track and ground truth")
-    idx = tr["frame"][:n].astype(int)
+    idx = tr.frame[:n]
     if np.any(idx < 0) or np.any(idx >= gt.n_frames):
         raise FileFormatError("track frame indices exceed the ground truth")
     g = {k: v[idx] for k, v in (("l2", gt.landmarks_2d), ("l3", gt.landmarks_3d_camera),
                                 ("vis", gt.visible), ("R", gt.head_R), ("t", gt.head_t),
                                 ("eul", gt.euler_deg), ("act", gt.activations))}
-    ok = tr["success"][:n] > 0.5
-    L = N_LANDMARKS
-    u = np.stack([np.column_stack([tr[f"x_{i}"][:n], tr[f"y_{i}"][:n]]) for i in range(L)], 1)
-    X = np.stack([np.column_stack([tr[f"{a}_{i}"][:n] for a in "XYZ"]) for i in range(L)], 1)
+    ok = tr.success[:n]
+    u = tr.landmarks_2d[:n]
+    X = tr.landmarks_3d_camera[:n]
     err2 = np.linalg.norm(u - g["l2"], axis=2)  # (n, 42)
     err2_vis = np.where(g["vis"] & ok[:, None], err2, np.nan)
     iod = np.linalg.norm(g["l2"][:, OUTER_EYE_CORNERS[0]] - g["l2"][:, OUTER_EYE_CORNERS[1]], axis=1)
@@ -104,11 +104,8 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
     rot = np.full(n, np.nan)
     tra = np.full(n, np.nan)
     for f in np.nonzero(ok)[0]:
-        R = rodrigues([tr["pose_Rx"][f], tr["pose_Ry"][f], tr["pose_Rz"][f]])
-        rot[f] = rotation_angle_deg(R, g["R"][f])
-        tra[f] = float(np.linalg.norm([tr["pose_Tx"][f] - g["t"][f, 0],
-                                       tr["pose_Ty"][f] - g["t"][f, 1],
-                                       tr["pose_Tz"][f] - g["t"][f, 2]]))
+        rot[f] = rotation_angle_deg(rodrigues(tr.rvec[f]), g["R"][f])
+        tra[f] = float(np.linalg.norm(tr.t[f] - g["t"][f]))
     # CED
     xs = np.linspace(0, NME_MAX, 81)
     nme_all = np.where(ok, nme, np.inf)  # a lost frame counts as a failure
@@ -116,8 +113,8 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
     auc = float(np.trapz(ced, xs) / NME_MAX)
     # expressions
     exprs = list(gt.expressions)
-    p = np.column_stack([tr.get(f"p_{e}", np.full(len(tr["frame"]), np.nan))[:n] for e in exprs])
-    Ls = np.column_stack([tr.get(f"L_{e}", np.full(len(tr["frame"]), np.nan))[:n] for e in exprs])
+    p = tr.per_expression(tr.posterior, exprs)[:n]
+    Ls = tr.per_expression(tr.L, exprs)[:n]
     act = g["act"]
     have_prior = bool(np.any(np.isfinite(p[ok])))
     expr_metrics: dict = {"have_posteriors": have_prior}
@@ -132,8 +129,8 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
     pl = p * Ls
     # the tracker's activation estimate (A_ columns: within-group posterior x L); older
     # tracks without them: the posterior-weighted activation p x L
-    have_act = all(f"A_{e}" in tr for e in exprs)
-    A = (np.column_stack([tr[f"A_{e}"][:n] for e in exprs]) if have_act else pl)
+    have_act = tr.activation is not None and all(e in tr.expressions for e in exprs)
+    A = tr.per_expression(tr.activation, exprs)[:n] if have_act else pl
     expr_metrics["activation_source"] = "A_ columns" if have_act else "p x L"
     expr_metrics["pearson_activation"] = {e: _pearson(np.where(ok, A[:, k], np.nan), act[:, k])
                                           for k, e in enumerate(exprs)}
@@ -204,7 +201,8 @@ def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n)
     fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
     for k, name in enumerate(("yaw", "pitch", "roll")):
         axs[k].plot(frames, g["eul"][:, k], "k-", lw=1, label="ground truth")
-        axs[k].plot(frames, np.where(ok, tr[name][:n], np.nan), "C1--", lw=1, label="tracked")
+        axs[k].plot(frames, np.where(ok, tr.euler_deg[:n, k], np.nan), "C1--", lw=1,
+                    label="tracked")
         axs[k].set_ylabel(f"{name} (deg)")
         axs[k].grid(alpha=0.3)
     axs[0].legend()

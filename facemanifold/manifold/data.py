@@ -10,11 +10,10 @@ Sources (``--source``)
 - ``groundtruth``: S = the rendered 3-D landmarks in the head frame.
 - ``tracked``: S = the tracker's back-projected landmarks (the paper's "project
   these landmark points into 3D by using a previously generated 3D face model"),
-  read from ``track.csv`` in the render folder: columns ``lm3d_head_x_<k>``,
-  ``lm3d_head_y_<k>``, ``lm3d_head_z_<k>`` (k = 0..41, head frame mm) if present,
-  else the tracker's ``X_<k>``, ``Y_<k>``, ``Z_<k>`` (camera frame mm) mapped to the
-  head frame with the row's pose (``pose_T*``, axis-angle ``pose_R*``, head to
-  camera): ``S = R^T (X_cam - t)``. Track with ``--model none`` for training data
+  read from ``track.csv`` in the render folder (facemanifold.io.track): the tracker's
+  ``X_<k>``, ``Y_<k>``, ``Z_<k>`` (camera frame mm) mapped to the head frame with the
+  row's pose (``pose_T*``, axis-angle ``pose_R*``, head to camera):
+  ``S = R^T (X_cam - t)``. Track with ``--model none`` for training data
   (the raw back-projection, no prior). Rows with ``success`` 0 are skipped. S0 is
   the ground truth's neutral shape (the face model used for back-projection).
 """
@@ -30,15 +29,11 @@ import numpy as np
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.geometry import rodrigues
 from facemanifold.io.groundtruth import GroundTruth, load_groundtruth
-from facemanifold.io.track import read_track_csv
-from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
+from facemanifold.io.track import POSE_COLUMNS, landmark_3d_columns, read_track
+from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.manifold.model import FrontalProjection
 
 SOURCES = ("groundtruth", "tracked")
-TRACK_COLUMNS = tuple(f"lm3d_head_{a}_{k}" for k in range(N_LANDMARKS) for a in "xyz")
-#: The tracker's own columns (``facemanifold track``): camera-frame 3-D landmarks and pose.
-CAMERA_COLUMNS = tuple(f"{a}_{k}" for a in "XYZ" for k in range(N_LANDMARKS))
-POSE_COLUMNS = ("pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz")
 
 
 @dataclass
@@ -84,27 +79,16 @@ def read_tracked(path: Path, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
     if not csv_path.is_file():
         raise FileFormatError(
             f"{path}: --source tracked needs {csv_path.name} (run `facemanifold track` on the "
-            "render first), with columns frame, success and lm3d_head_x_<k>/_y_<k>/_z_<k> for "
-            "k = 0..41 (head-frame landmarks in mm)")
-    tr = read_track_csv(csv_path)
-    head_cols = all(c in tr for c in TRACK_COLUMNS)
-    if not (head_cols or all(c in tr for c in (*CAMERA_COLUMNS, *POSE_COLUMNS))):
-        raise FileFormatError(
-            f"{csv_path}: no back-projected 3-D landmarks: expected columns frame and either "
-            "lm3d_head_x_<k>/_y_<k>/_z_<k> (head frame) or X_<k>/Y_<k>/Z_<k> (camera frame) "
-            "with pose_Tx..pose_Rz, for k = 0..41; the tracked source is not available for "
-            "this track.csv")
-    keep = np.nan_to_num(tr["success"], nan=0.0) != 0 if "success" in tr else np.ones(
-        len(tr["frame"]), bool)
+            "render first), with columns frame, success, pose_Tx..pose_Rz and X_<k>/Y_<k>/Z_<k> "
+            "for k = 0..41 (camera-frame landmarks in mm)")
+    tr = read_track(csv_path, required=(*POSE_COLUMNS, *landmark_3d_columns()))
+    keep = tr.success
     if not keep.any():
         raise FileFormatError(f"{csv_path}: no successfully tracked rows")
-    frames = tr["frame"][keep].astype(int)
-    if head_cols:  # (F, 126) ordered x, y, z per landmark
-        S = np.column_stack([tr[c][keep] for c in TRACK_COLUMNS]).reshape(-1, N_LANDMARKS, 3)
-    else:  # camera frame -> head frame with the tracked pose: R^T (X_cam - t)
-        P = np.column_stack([tr[c][keep] for c in CAMERA_COLUMNS]).reshape(-1, 3, N_LANDMARKS)
-        T = np.column_stack([tr[c][keep] for c in POSE_COLUMNS])
-        S = np.stack([(P[i].T - T[i, :3]) @ rodrigues(T[i, 3:]) for i in range(len(P))])
+    frames = tr.frame[keep]
+    # camera frame -> head frame with the tracked pose: R^T (X_cam - t)
+    P, t, rvec = tr.landmarks_3d_camera[keep], tr.t[keep], tr.rvec[keep]
+    S = np.stack([(P[i] - t[i]) @ rodrigues(rvec[i]) for i in range(len(P))])
     if not np.all(np.isfinite(S)):
         raise FileFormatError(f"{csv_path}: NaN or inf in the 3-D landmark columns")
     return frames, S

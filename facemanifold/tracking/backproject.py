@@ -23,31 +23,13 @@ Liao & Medioni, CVPR 2008, section 4 ("X~ can be computed by backprojecting u in
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from facemanifold.errors import FileFormatError, InputError
+from facemanifold.errors import InputError
 from facemanifold.geometry import check_points
-
-
-def load_face_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
-    """Read the neutral face mesh (``face.ply``; head frame, millimetres)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(f"face mesh not found: {path}")
-    try:
-        mesh = trimesh.load(path, force="mesh", process=False)
-    except Exception as exc:  # trimesh raises many types for bad files
-        raise FileFormatError(f"{path}: not a readable mesh ({exc})") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise FileFormatError(f"{path}: no triangles in the face mesh")
-    if not np.all(np.isfinite(mesh.vertices)):
-        raise FileFormatError(f"{path}: mesh vertices contain NaN or inf")
-    return mesh
 
 
 @dataclass

@@ -241,17 +241,18 @@ def write_render_dir(seq: SyntheticSequence, out, *, fps: float = 25.0, camera_j
     """Write ``seq`` like a render folder: video.mp4, groundtruth.json, face.ply, camera.json."""
     from pathlib import Path
 
+    from facemanifold.io.camera import write_camera
+    from facemanifold.io.face_mesh import FaceMesh, write_face_mesh
     from facemanifold.io.groundtruth import Camera, GroundTruth, save_groundtruth
     from facemanifold.io.video import write_video
     from facemanifold.landmarks import IBUG68_INDICES, LANDMARK_NAMES
     from facemanifold.tracking.backproject import FaceSurface
     from facemanifold.tracking.pose import visibility_weights
-    from facemanifold.tracking.run import write_camera
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     mesh = seq.face.mesh()
-    mesh.export(out / "face.ply")
+    write_face_mesh(out / "face.ply", FaceMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)))
     surf = FaceSurface(mesh, seq.face.neutral_shape)
     F = len(seq.frames)
     vis = np.array([visibility_weights(surf.normals, seq.landmarks_3d_head[f], seq.R[f],

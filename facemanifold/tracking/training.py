@@ -1,0 +1,75 @@
+"""Training the tracker's landmark detectors from render folders (``facemanifold
+train-detectors``): frames and their ground-truth 2-D landmarks, yaw and visibility."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from facemanifold.errors import InputError
+from facemanifold.io.groundtruth import load_groundtruth
+from facemanifold.io.video import iter_video
+from facemanifold.tracking import DETECTOR_TRAINING_FRAMES
+from facemanifold.tracking.detectors import LandmarkDetectors, fit_lids, fit_pose_bias
+from facemanifold.tracking.optical_flow import to_gray
+from facemanifold.tracking.tracker import TrackerConfig
+
+
+def training_frames(render_dirs, max_frames: int = DETECTOR_TRAINING_FRAMES):
+    """Frames of rendered folders with their ground truth, at most ``max_frames`` of them,
+    evenly spaced over all folders' frames.
+
+    Returns (gray frames, each (h, w) uint8 (the detectors read gray only); landmarks_2d
+    (F, n, 2) px; euler_deg (F, 3); visible (F, n) bool; the neutral shape (n, 3) mm; the
+    mean spacing of the kept frames).
+    """
+    dirs = [Path(d) for d in render_dirs]
+    if not dirs:
+        raise InputError("train-detectors: no render folders given")
+    if max_frames < 1:
+        raise InputError(f"train-detectors: max_frames must be >= 1, got {max_frames}")
+    gts = [load_groundtruth(d) for d in dirs]
+    total = sum(g.n_frames for g in gts)
+    keep = np.zeros(total, bool)
+    keep[np.round(np.linspace(0, total - 1, min(total, max_frames))).astype(int)] = True
+    frames, L, euler, vis = [], [], [], []
+    S0 = None
+    start = 0
+    for d, gt in zip(dirs, gts):
+        S0 = gt.neutral_shape if S0 is None else S0
+        for f, img in enumerate(iter_video(d / "video.mp4", max_frames=gt.n_frames)):
+            if not keep[start + f]:
+                continue
+            frames.append(to_gray(img))
+            L.append(gt.landmarks_2d[f])
+            euler.append(gt.euler_deg[f])
+            vis.append(gt.visible[f])
+        start += gt.n_frames
+    stride = round(total / max(len(frames), 1), 2)
+    return frames, np.array(L), np.array(euler), np.array(vis), np.asarray(S0, float), stride
+
+
+def train_detectors(render_dirs, out: str | os.PathLike, *, method: str = "linear",
+                    n_views: int = 3, max_frames: int = DETECTOR_TRAINING_FRAMES,
+                    patch_size: int = 15, train_radius: int = 6) -> dict:
+    """Train landmark detectors on rendered folders (video.mp4 + groundtruth.json) and save
+    them to ``out``: the patch experts, the upper-lid regressor and the pose-bias
+    correction (at the tracker's default search settings). Returns a summary (frames,
+    stride, seconds, out, method, n_views)."""
+    frames, L, euler, vis, S0, stride = training_frames(render_dirs, max_frames)
+    det = LandmarkDetectors(method=method, n_views=n_views, patch_size=patch_size,
+                            train_radius=train_radius)
+    t0 = time.perf_counter()
+    det.fit(frames, L, euler[:, 0], vis)
+    fit_lids(det, frames, L, euler_deg=euler)  # the per-eye upper-lid regressor (blinks)
+    cfg = TrackerConfig()
+    fit_pose_bias(det, frames, L, euler, vis,
+                  search_radius=cfg.detector_search_radius(det.train_radius),
+                  prior_sigma=cfg.prior_sigma)
+    det.neutral_shape_ = S0
+    det.save(out)
+    return {"frames": len(frames), "stride": stride, "seconds": time.perf_counter() - t0,
+            "out": str(out), "method": method, "n_views": n_views}

@@ -1,0 +1,167 @@
+"""Tracking a video file (``facemanifold track``): Algorithm 3 from the video's pixels.
+
+Inputs a user has: the video, the camera intrinsics (``camera.json`` next to the video or
+``K``), the neutral face mesh (``face.ply``), the expression model and the trained
+landmark detectors. Ground truth is never read here.
+
+Outputs (all atomic; nothing is written before every input has been validated):
+``track.csv`` (one row per frame, facemanifold.io.track), ``track.json`` (metadata) and
+``overlay.mp4`` (landmarks, head-pose arrow, expression bars; facemanifold.viz.overlay).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from facemanifold import __version__
+from facemanifold.errors import FileFormatError, InputError
+from facemanifold.io.camera import check_K, read_camera
+from facemanifold.io.face_mesh import read_face_mesh
+from facemanifold.io.track import (
+    COLUMNS_NOTE,
+    TRACK_FORMAT,
+    TRACK_VERSION,
+    Track,
+    write_track_csv,
+    write_track_json,
+)
+from facemanifold.io.video import iter_video, probe_video, write_video
+from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
+from facemanifold.tracking.backproject import FaceSurface
+from facemanifold.tracking.detectors import LandmarkDetectors
+from facemanifold.tracking.priors import load_prior
+from facemanifold.tracking.tracker import FrameResult, Tracker, TrackerConfig
+from facemanifold.viz.overlay import draw_overlay
+
+
+def track_video(video: str | os.PathLike, out: str | os.PathLike, *,
+                detectors: str | os.PathLike, model: str | os.PathLike | None,
+                face: str | os.PathLike | None = None, K: np.ndarray | None = None,
+                camera: str | os.PathLike | None = None, max_frames: int | None = None,
+                overlay: bool = True, config: TrackerConfig | None = None,
+                progress: bool = False, prior: str = "tv") -> dict:
+    """Track ``video`` into ``out`` (track.csv, track.json, overlay.mp4 unless ``overlay``
+    is False). ``K`` (3, 3) px overrides ``camera`` (default: camera.json next to the
+    video); ``face`` defaults to face.ply next to the video; ``prior`` is one of
+    ``facemanifold.tracking.PRIORS``. Returns the summary written to track.json."""
+    video = Path(video)
+    out = Path(out)
+    first, fps = probe_video(video)
+    H, W = first.shape[:2]
+    K, cam_src = _intrinsics(video, K, camera, (W, H))
+    # face mesh, model, detectors
+    face = Path(face) if face else video.parent / "face.ply"
+    face_mesh = read_face_mesh(face)
+    prior_kind = prior
+    prior, S0_model = load_prior(model, prior_kind)
+    S0_ply = face_mesh.neutral_shape
+    det = LandmarkDetectors.load(detectors)
+    if det.n_landmarks != N_LANDMARKS:
+        raise InputError(f"detectors {detectors} have {det.n_landmarks} landmarks, expected "
+                         f"{N_LANDMARKS}")
+    # S0 of X~ = S~ - S0 must be the landmarks of the mesh the rays hit: the back-projected
+    # points lie on that mesh, so any other S0 (e.g. a model trained on an older face
+    # asset) adds its offset to every X~ as a constant bias. The model itself only sees
+    # deformations, so its S0 is needed only when the mesh lists no landmarks.
+    S0 = S0_ply
+    if S0 is None:
+        S0 = S0_model if S0_model is not None else getattr(det, "neutral_shape_", None)
+    s0_offset = (float(np.max(np.linalg.norm(S0_model - S0, axis=1)))
+                 if S0_model is not None else None)
+    if S0 is None:
+        raise InputError(f"no neutral landmark positions: {face} lists no landmark vertices and "
+                         "no model was given")
+    mesh = trimesh.Trimesh(face_mesh.vertices, face_mesh.faces, process=False)
+    surface = FaceSurface(mesh, S0)  # raises on a model/mesh mismatch
+    expressions = tuple(getattr(prior, "expressions", EXPRESSIONS))
+    tracker = Tracker(det, surface, K, prior, config=config)
+    results: list[FrameResult] = []
+    t0 = time.perf_counter()
+    frames = iter_video(video, max_frames=max_frames)
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, desc="track", unit="frame")
+    for frame in frames:
+        if frame.shape[:2] != (H, W):
+            raise FileFormatError(f"{video}: frame {len(results)} changes size")
+        results.append(tracker.step(frame))
+    elapsed = time.perf_counter() - t0
+    n = len(results)
+    ok = np.array([r.success for r in results])
+    # ---- write (only now: every input has been checked)
+    out.mkdir(parents=True, exist_ok=True)
+    write_track_csv(out / "track.csv", track_of(results, fps, expressions))
+    if overlay:
+        write_video(out / "overlay.mp4",
+                    (draw_overlay(frame, index=r.index, success=r.success,
+                                  landmarks_2d=r.landmarks_2d, visible=r.visible,
+                                  shape_head=r.shape_head, R=r.R, t=r.t, K=K,
+                                  posterior=r.posterior, expressions=expressions)
+                     for r, frame in zip(results, iter_video(video, max_frames=n))), fps)
+    summary = {
+        "format": TRACK_FORMAT, "version": TRACK_VERSION,
+        "video": str(video), "n_frames": n, "fps": fps, "image_size": [W, H],
+        "camera": {"K": K.tolist(), "source": cam_src},
+        "face_mesh": str(face), "model": str(model) if model else "none",
+        "prior": type(prior).__name__, "prior_kind": prior_kind, "detectors": str(detectors),
+        "detector_method": det.method,
+        "neutral_shape": "face mesh landmarks" if S0_ply is not None else "model",
+        "model_S0_offset_mm": s0_offset,
+        "expressions": list(expressions),
+        "columns_note": COLUMNS_NOTE,
+        "success_rate": float(ok.mean()) if n else 0.0,
+        "lost_frames": int((~ok).sum()),
+        "tracking_fps": n / elapsed if elapsed > 0 else None,
+        "stage_ms_per_frame": {k: 1000 * v / max(n, 1) for k, v in tracker.timings.items()},
+        "config": {k: v for k, v in vars(tracker.config).items()},
+        "versions": {"facemanifold": __version__, "numpy": np.__version__,
+                     "opencv": cv2.__version__, "python": platform.python_version()},
+    }
+    write_track_json(out / "track.json", summary)
+    return summary
+
+
+def _intrinsics(video: Path, K, camera, size: tuple[int, int]) -> tuple[np.ndarray, str]:
+    """(K (3, 3) checked against the video's ``size`` (w, h), where it came from)."""
+    source = "--K"
+    if K is None:
+        path = Path(camera) if camera else video.parent / "camera.json"
+        if not path.is_file():
+            raise InputError(f"no camera intrinsics: {path} not found; pass --camera "
+                             "camera.json or --K fx,fy,cx,cy")
+        cam = read_camera(path)
+        if cam.image_size is not None and tuple(cam.image_size) != size:
+            raise InputError(f"{path}: image_size {list(cam.image_size)} but the video is "
+                             f"{size[0]}x{size[1]}")
+        K, source = cam.K, str(path)
+    return check_K(K, size), source
+
+
+def track_of(results: list[FrameResult], fps: float, expressions) -> Track:
+    """The :class:`~facemanifold.io.track.Track` of the tracker's per-frame results
+    (timestamps: frame / ``fps``)."""
+    def rows(get, shape) -> np.ndarray:
+        return np.array([get(r) for r in results]) if results else np.zeros((0, *shape))
+
+    E, n = len(expressions), N_LANDMARKS
+    frame = np.array([r.index for r in results], dtype=np.int64)
+    return Track(
+        frame=frame, timestamp=np.array([r.index / fps for r in results]),
+        success=np.array([r.success for r in results], bool),
+        confidence=np.array([r.confidence for r in results], float),
+        t=rows(lambda r: r.t, (3,)), rvec=rows(lambda r: r.rvec, (3,)),
+        euler_deg=rows(lambda r: r.euler_deg, (3,)),
+        landmarks_2d=rows(lambda r: r.landmarks_2d, (n, 2)),
+        landmarks_3d_camera=rows(lambda r: r.landmarks_3d_camera, (n, 3)),
+        expressions=tuple(expressions),
+        posterior=rows(lambda r: r.posterior, (E,)), L=rows(lambda r: r.L_scaled, (E,)),
+        Lraw=rows(lambda r: r.L, (E,)), activation=rows(lambda r: r.activation, (E,)),
+    )
