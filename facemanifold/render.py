@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from facemanifold.errors import FaceManifoldError, InputError
+from facemanifold.resources import bundle_root
 from facemanifold.scenespec import QUALITIES, load_spec
 
 OUTPUTS = ("groundtruth.json", "face.ply", "camera.json", "contact_sheet.png", "render.json",
@@ -45,9 +46,8 @@ class RenderResult:
 
 def _child_env() -> dict:
     env = dict(os.environ)
-    root = Path(__file__).resolve().parents[1]  # the checkout holding facemanifold/ and scenes/
-    if (root / "scenes" / "blender").is_dir():
-        env["PYTHONPATH"] = os.pathsep.join([str(root), *filter(None, [env.get("PYTHONPATH")])])
+    root = bundle_root()  # holds scenes/ (the checkout, or facemanifold/_bundled/ in a wheel)
+    env["PYTHONPATH"] = os.pathsep.join([str(root), *filter(None, [env.get("PYTHONPATH")])])
     env.setdefault("PYTHONUNBUFFERED", "1")
     # the child's numpy does only small per-frame products (3 x 3 by 3 x 5000): BLAS threads cost
     # more than they save, most of all on a loaded machine (gt-only wall ~200 -> ~260 frames/s)
