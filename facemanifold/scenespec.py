@@ -593,6 +593,32 @@ def loads_spec(text: str, *, name: str = "scene", base: Path | None = None) -> S
     return parse_spec(doc, source=src, name=name)
 
 
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def dumps_spec(doc: dict) -> str:
+    """A scene-spec dict (scalars, tables, arrays of tables) as TOML text: the inverse of
+    ``tomllib.loads`` for specs (keys in ``doc``'s order; ``loads_spec`` validates it)."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in doc.items() if not isinstance(v, dict | list)
+             or (isinstance(v, list) and not (v and isinstance(v[0], dict)))]
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for item in v:
+                lines += ["", f"[[{k}]]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
+    return "\n".join(lines) + "\n"
+
+
 def spec_summary(spec: SceneSpec) -> dict:
     """A JSON-able echo of the validated spec (for render.json)."""
     def conv(x):
