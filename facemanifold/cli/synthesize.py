@@ -21,13 +21,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from facemanifold.evaluation.synthesis import roundtrip_px, synthesize_sweep, write_summary
-    from facemanifold.manifold.model import ExpressionModel
+    from facemanifold.evaluation._common import load_model
+    from facemanifold.evaluation.synthesis import evaluate_synthesis
 
-    model = ExpressionModel.load(args.model)
-    s = synthesize_sweep(model, args.expression, args.out, frames=args.frames, method=args.method)
-    s["training_roundtrip_max_px"] = roundtrip_px(model, args.expression, method=args.method)
-    write_summary(args.out, s)
+    s = evaluate_synthesis(load_model(args.model), args.expression, args.out, frames=args.frames,
+                           method=args.method)
     print(f"{args.expression}: {args.frames} shapes, L_max {s['L_max']:.2f} mm, largest landmark "
           f"motion {s['max_displacement_px']:.1f} px, Algorithm-1 round trip on the training "
           f"frames <= {s['training_roundtrip_max_px']:.3f} px; outputs in {args.out}")

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import datetime
-import time
 from pathlib import Path
 
 
@@ -27,27 +25,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from facemanifold import __version__
     from facemanifold.evaluation.dimensionality import format_table1, table1_rows
-    from facemanifold.manifold.data import load_sequences, training_samples
-    from facemanifold.manifold.model import ExpressionModel
+    from facemanifold.manifold.training import train_model
 
-    seqs = load_sequences(args.render_dirs, args.source)
-    samples, prov = training_samples(seqs)
-    for v in prov.values():
-        for item in v:
-            item["path"] = str(Path(item["path"]).resolve())
-    t0 = time.perf_counter()
-    model = ExpressionModel(sigma=args.sigma, fit_noise_mm=args.fit_noise_mm,
-                            n_components=args.components, seed=args.seed)
-    model.fit(samples, S0=seqs[0].S0, projection=seqs[0].projection, provenance={
-        "source": args.source, "sequences": prov, "facemanifold_version": __version__,
-        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-    })
-    seconds = time.perf_counter() - t0
-    model.provenance_["training_seconds"] = round(seconds, 3)
-    model.save(args.out)
+    model = train_model(args.render_dirs, args.out, source=args.source, sigma=args.sigma,
+                        fit_noise_mm=args.fit_noise_mm, n_components=args.components,
+                        seed=args.seed)
+    n = sum(item["frames"] for v in model.provenance_["sequences"].values() for item in v)
     print(format_table1(table1_rows(model)))
-    print(f"trained 8 manifolds on {sum(len(x) for x in samples.values())} frames in {seconds:.1f} s; "
+    print(f"trained 8 manifolds on {n} frames in {model.provenance_['training_seconds']:.1f} s; "
           f"model written to {args.out}")
     return 0

@@ -4,7 +4,8 @@
 on one manifold and writes ``shapes.json`` + ``shapes.npz`` (L, L_scaled, X, S)
 and ``strip.png``: the frontal projection of the 42 landmarks at every step.
 ``roundtrip_px`` measures how well Algorithm 1 at the training samples' own L
-reproduces them (largest projected error, px).
+reproduces them (largest projected error, px). ``evaluate_synthesis`` does both and
+writes ``synthesis.json`` (the ``facemanifold synthesize`` and demo flow).
 """
 
 from __future__ import annotations
@@ -93,3 +94,13 @@ def roundtrip_px(model, expression: str, *, method: str = "table") -> float:
 
 def write_summary(out: Path, summary: dict) -> None:
     write_json(Path(out) / "synthesis.json", summary)
+
+
+def evaluate_synthesis(model, expression: str, out: Path, *, frames: int = 20,
+                       method: str = "table") -> dict:
+    """The sweep (``synthesize_sweep``) and its training round trip (``roundtrip_px``);
+    the summary is written to ``out/synthesis.json`` and returned."""
+    summary = synthesize_sweep(model, expression, out, frames=frames, method=method)
+    summary["training_roundtrip_max_px"] = roundtrip_px(model, expression, method=method)
+    write_summary(out, summary)
+    return summary

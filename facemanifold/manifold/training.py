@@ -1,0 +1,66 @@
+"""Training an :class:`ExpressionModel` from render folders (``facemanifold train``, the demo).
+
+Each folder is one sequence whose expression is its ground truth's dominant activation
+(``manifold.data.training_samples``); or, with ``blocks``, one folder holding every
+expression in turn, split into each expression's frame block ``[start, stop)``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from facemanifold.errors import InputError
+from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.manifold.data import load_sequences, training_samples
+from facemanifold.manifold.model import ExpressionModel
+
+
+def _block_samples(seq, blocks: Mapping[str, Sequence[int]]) -> tuple[dict, dict]:
+    """(samples, provenance) of one sequence split into the expressions' frame blocks."""
+    missing = [e for e in EXPRESSIONS if e not in blocks]
+    if missing:
+        raise InputError(f"blocks: no frame block for {missing}")
+    samples = {e: seq.X[(seq.frames >= a) & (seq.frames < b)] for e, (a, b) in blocks.items()}
+    prov = {e: [{"path": str(seq.path.resolve()), "frames": int(len(samples[e])),
+                 "source": seq.source, "block": list(blocks[e])}] for e in EXPRESSIONS}
+    return samples, prov
+
+
+def train_model(render_dirs: Sequence[str | os.PathLike], out: str | os.PathLike | None = None,
+                *, source: str = "groundtruth", blocks: Mapping[str, Sequence[int]] | None = None,
+                sigma: float | None = None, fit_noise_mm: float = 0.5, n_components: int = 3,
+                seed: int = 0) -> ExpressionModel:
+    """Learn the eight manifolds from ``render_dirs`` (``source``: the rendered 3-D ground
+    truth or the tracker's ``track.csv``) and save the model to ``out`` (when given).
+
+    ``blocks`` ({expression: [start, stop)} frame numbers): ``render_dirs`` is one folder
+    that plays the expressions one after another. The provenance records each sequence's
+    resolved path, frame count and source (and block); ``training_seconds`` the fit's time.
+    """
+    seqs = load_sequences(render_dirs, source)
+    if blocks is not None:
+        if len(seqs) != 1:
+            raise InputError(f"blocks: expected one render folder, got {len(seqs)}")
+        samples, prov = _block_samples(seqs[0], blocks)
+    else:
+        samples, prov = training_samples(seqs)
+        for v in prov.values():
+            for item in v:
+                item["path"] = str(Path(item["path"]).resolve())
+    from facemanifold import __version__
+
+    t0 = time.perf_counter()
+    model = ExpressionModel(sigma=sigma, fit_noise_mm=fit_noise_mm, n_components=n_components,
+                            seed=seed)
+    model.fit(samples, S0=seqs[0].S0, projection=seqs[0].projection, provenance={
+        "source": source, "sequences": prov, "facemanifold_version": __version__,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    })
+    model.provenance_["training_seconds"] = round(time.perf_counter() - t0, 3)
+    if out is not None:
+        model.save(out)
+    return model
