@@ -1,20 +1,24 @@
 """The ``facemanifold`` command line: one entry point, one module per subcommand.
 
-Each module named in ``COMMANDS`` defines ``register(subparsers)``, which adds its
-parser and sets ``func`` (called with the parsed args; returns an exit code).
+Each subcommand module defines ``register(subparsers)``, which adds its parser and sets
+``func`` (called with the parsed args; returns an exit code) to a parser-plus-one-call
+function over the library. To add a subcommand, write ``cli/<name>.py`` and import it
+below, in ``--help`` order.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
 from facemanifold import __version__
+from facemanifold.cli import addon, demo, evaluate, figure4, render, synthesize, track, train
 from facemanifold.errors import FaceManifoldError
 
-#: Subcommand modules under ``facemanifold.cli``, in the order ``--help`` lists them.
-COMMANDS: tuple[str, ...] = ("demo", "figure4", "render", "addon", "train", "evaluate", "synthesize", "track")
+#: Subcommand modules, in the order ``--help`` lists them.
+MODULES = (demo, figure4, render, addon, train, evaluate, synthesize, track)
+#: Their names (``track`` also registers ``train-detectors``).
+COMMANDS: tuple[str, ...] = tuple(m.__name__.rsplit(".", 1)[1] for m in MODULES)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,8 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"facemanifold {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
-        importlib.import_module(f"facemanifold.cli.{name}").register(sub)
+    for module in MODULES:
+        module.register(sub)
     return parser
 
 

@@ -1,29 +1,169 @@
-"""``facemanifold evaluate <name>``: the evaluations of paper section 5.
-
-Each name in ``facemanifold.evaluation.MODULES`` whose module exists contributes
-one sub-subcommand through its ``register(sub)``; to add one (e.g. the tracker's
-``tracking``), write ``facemanifold/evaluation/<name>.py`` with a ``register``
-function. A listed module that is not there yet is skipped.
-"""
+"""``facemanifold evaluate <name>``: the evaluations of paper section 5, one parser each
+(the library functions are in ``facemanifold.evaluation``)."""
 
 from __future__ import annotations
 
 import argparse
-import importlib
+import json
+from pathlib import Path
+
+from facemanifold.evaluation.denoise import DEFAULT_NOISE_PX
+from facemanifold.evaluation.dimensionality import SENSITIVITY_FACTORS
+from facemanifold.landmarks import EXPRESSIONS
+
+NAMES = ("dimensionality", "denoise", "recognition", "tracking")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from facemanifold.evaluation import MODULES
-
-    p = sub.add_parser("evaluate", help="evaluations: " + ", ".join(MODULES),
+    p = sub.add_parser("evaluate", help="evaluations: " + ", ".join(NAMES),
                        description="Each evaluation writes CSV + JSON + PNG into --out.")
     inner = p.add_subparsers(dest="evaluation", metavar="EVALUATION")
-    for name in MODULES:
-        try:
-            mod = importlib.import_module(f"facemanifold.evaluation.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"facemanifold.evaluation.{name}":
-                continue  # not written yet
-            raise
-        mod.register(inner)
+    _dimensionality(inner)
+    _denoise(inner)
+    _recognition(inner)
+    _tracking(inner)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+# ------------------------------------------------------------------ dimensionality
+def _dimensionality(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dimensionality", help="Table 1: share of training samples voted 1-D",
+                       description="Paper Table 1: the share of each expression's training "
+                                   "samples that Tensor Voting classifies as 1-D.")
+    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
+    p.add_argument("--out", type=Path, default=Path("eval_dimensionality"),
+                   help="output folder (default: %(default)s)")
+    p.add_argument("--sigma-factors", type=float, nargs="*", default=list(SENSITIVITY_FACTORS),
+                   help="re-vote at these multiples of sigma for the sensitivity table "
+                   "(default: %(default)s; none to skip)")
+    p.set_defaults(func=run_dimensionality)
+
+
+def run_dimensionality(args: argparse.Namespace) -> int:
+    from facemanifold.evaluation._common import load_model
+    from facemanifold.evaluation.dimensionality import (
+        TARGET,
+        evaluate_dimensionality,
+        format_table1,
+    )
+
+    summary = evaluate_dimensionality(load_model(args.model), args.out, factors=args.sigma_factors)
+    print(format_table1(summary["rows"]))
+    sens = summary["sigma_sensitivity"]
+    factors = sorted({r["sigma_factor"] for r in sens})
+    if sens:
+        print("sensitivity (% 1-D at sigma x " + ", ".join(f"{f:g}" for f in factors) + "):")
+    for e in EXPRESSIONS if sens else ():
+        vals = [r["percent_1d"] for r in sens if r["expression"] == e]
+        print(f"  {e:<12} " + " ".join(f"{v:5.1f}" for v in vals))
+    print(f"target {TARGET.comparator} {TARGET.value:.0f}% for every expression: "
+          f"{'met' if summary['target_met'] else 'NOT met'}; outputs in {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------------ denoise
+def _denoise(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("denoise", help="Figure 7: denoising vs noise level, TV vs NPCA/SPCA",
+                       description="The paper's Figure 7 protocol on held-out sequences.")
+    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
+    p.add_argument("render_dirs", type=Path, nargs="+", metavar="RENDER_DIR",
+                   help="held-out render folders (not the training ones)")
+    p.add_argument("--out", type=Path, default=Path("eval_denoise"), help="output folder")
+    p.add_argument("--noise-px", type=float, nargs="+", default=list(DEFAULT_NOISE_PX),
+                   help="projected noise standard deviations in px (default: %(default)s)")
+    p.add_argument("--repeats", type=int, default=10, help="perturbations per true shape")
+    p.add_argument("--per-expression", type=int, default=20, help="true shapes per expression")
+    p.add_argument("--source", choices=("groundtruth", "tracked"), default="groundtruth")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run_denoise)
+
+
+def run_denoise(args: argparse.Namespace) -> int:
+    from facemanifold.evaluation._common import load_model
+    from facemanifold.evaluation.denoise import (
+        REDUCTION_TARGET,
+        evaluate_denoise,
+        format_table,
+        training_paths,
+    )
+    from facemanifold.manifold.data import load_sequences
+
+    model = load_model(args.model)
+    s = evaluate_denoise(model, load_sequences(args.render_dirs, args.source), args.out,
+                         noise_px=args.noise_px, repeats=args.repeats,
+                         per_expression=args.per_expression, seed=args.seed,
+                         training_paths=training_paths(model))
+    print(format_table(s["rows"]))
+    t = s["targets"]
+    print(f"TV best on all metrics from the second level: {t['tv_best_from_second_level']}; "
+          f"highest level: TV mean error {100 * t['highest_level_reduction_vs_best_pca']:.0f}% "
+          f"below the best PCA (target {100 * REDUCTION_TARGET.value:.0f}%): "
+          f"{'met' if t['highest_level_target_met'] else 'NOT met'}")
+    for f in t["failures"]:
+        print(f"  not best: {f}")
+    print(f"outputs in {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------------ recognition
+def _recognition(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("recognition", help="expression accuracy and L-vs-activation correlation",
+                       description="Expression label and activation level on held-out frames.")
+    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
+    p.add_argument("render_dirs", type=Path, nargs="+", metavar="RENDER_DIR",
+                   help="held-out render folders")
+    p.add_argument("--out", type=Path, default=Path("eval_recognition"), help="output folder")
+    p.add_argument("--noise-px", type=float, default=0.0, help="optional perturbation (px)")
+    p.add_argument("--source", choices=("groundtruth", "tracked"), default="groundtruth")
+    p.set_defaults(func=run_recognition)
+
+
+def run_recognition(args: argparse.Namespace) -> int:
+    from facemanifold.evaluation._common import load_model
+    from facemanifold.evaluation.recognition import ACC_TARGET, RHO_TARGET, evaluate_recognition
+    from facemanifold.manifold.data import load_sequences
+
+    s = evaluate_recognition(load_model(args.model), load_sequences(args.render_dirs, args.source),
+                             args.out, noise_px=args.noise_px)
+    print(f"{'expression':<12} {'frames':>6} {'active':>6} {'acc':>6} {'spearman':>8} {'(a > 0)':>8}")
+    for r in s["rows"]:
+        acc = "n/a" if r["accuracy"] is None else f"{100 * r['accuracy']:.1f}%"
+        rho = "n/a" if r["spearman"] is None else f"{r['spearman']:.4f}"
+        rho_a = "n/a" if r["spearman_active"] is None else f"{r['spearman_active']:.4f}"
+        print(f"{r['expression']:<12} {r['n_frames']:>6} {r['n_active']:>6} {acc:>6} {rho:>8} {rho_a:>8}")
+    t = s["targets"]
+    mx = s["mixed_frames"]
+    if mx["n"]:
+        print(f"frames with two active expressions: {mx['n']}, argmax is one of them in "
+              f"{100 * mx['argmax_is_an_active_expression']:.1f}%")
+    print(f"accuracy {100 * s['accuracy']:.1f}% (target {100 * ACC_TARGET.value:.0f}%: "
+          f"{'met' if t['accuracy_met'] else 'NOT met'}); "
+          f"Spearman {RHO_TARGET.text()} everywhere: {'met' if t['spearman_met'] else 'NOT met'}; "
+          f"outputs in {args.out}")
+    return 0
+
+
+# ------------------------------------------------------------------ tracking
+def _tracking(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "tracking",
+        help="tracker vs ground truth: landmark, pose and expression errors (section 5.2)",
+        description="Compare TRACK_DIR/track.csv with RENDER_DIR/groundtruth.json; writes "
+                    "metrics.json and plots into --out.",
+    )
+    p.add_argument("track_dir", type=Path, metavar="TRACK_DIR")
+    p.add_argument("render_dir", type=Path, metavar="RENDER_DIR")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--no-plots", action="store_true")
+    p.set_defaults(func=run_tracking)
+
+
+def run_tracking(args: argparse.Namespace) -> int:
+    from facemanifold.evaluation.tracking import evaluate_tracking
+
+    m = evaluate_tracking(args.track_dir, args.render_dir, args.out, plots=not args.no_plots)
+    short = {"success_rate": m["success_rate"], "landmarks_2d_px": m["landmarks_2d_px"]["mean"],
+             "rotation_deg": m["rotation_deg"]["mean"],
+             "expression_accuracy": m["expressions"]["accuracy"]}
+    print(json.dumps(short))
+    return 0

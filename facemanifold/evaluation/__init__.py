@@ -1,12 +1,13 @@
-"""Evaluations of the expression-manifold model (paper section 5), one module each.
+"""Evaluations of the expression-manifold model and the tracker (paper section 5), one
+module each; each has a library function that writes CSV + JSON + PNG into a folder:
 
-Every module listed in ``MODULES`` that is importable defines ``register(sub)``
-(adding its ``facemanifold evaluate <name>`` parser and setting ``func``) and a
-library function that writes CSV + JSON + PNG into an output folder. A module
-that is not there yet (``tracking``, owned by the tracker) is skipped.
+- ``dimensionality``: Table 1, the share of training samples voted 1-D;
+- ``denoise``: Figure 7, Tensor Voting against naive and shrinkage PCA;
+- ``recognition``: expression and activation level from true held-out shapes;
+- ``tracking``: the tracker against the renderer's ground truth (Figures 8-10);
+- ``synthesis``: Algorithm 1 sweeps (Figure 11);
+- ``figure4``: Tensor Voting on a noisy 2-D curve (Figure 4).
+
+Their targets are rows of ``facemanifold.targets``; their command lines are in
+``facemanifold.cli.evaluate`` (and ``cli.synthesize``, ``cli.figure4``).
 """
-
-from __future__ import annotations
-
-#: ``facemanifold evaluate`` sub-subcommands, in ``--help`` order.
-MODULES: tuple[str, ...] = ("dimensionality", "denoise", "recognition", "tracking")

@@ -1,4 +1,4 @@
-"""``facemanifold evaluate denoise``: the paper's Figure 7 protocol on held-out sequences.
+"""The paper's Figure 7 protocol on held-out sequences (``facemanifold evaluate denoise``).
 
 Protocol (section 5.1): 20 true shapes per expression (160) taken from held-out
 render folders, evenly spaced over each expression's frames whose own activation
@@ -13,25 +13,27 @@ perturbation as observation noise in Sigma), NPCA and SPCA at 90/85/75 % energy
 learned on all training samples of all expressions. Metrics on the frontal
 projection, against the projected truth: ``mean_px`` mean distance per point,
 ``max_px`` the largest distance among the 42 points (averaged over samples),
-``within_2px`` percentage of points within 2 px.
+``within_2px`` percentage of points within 2 px. Targets: ``facemanifold.targets``, rows
+``tv_best_from_second_level`` and ``highest_level_reduction_vs_best_pca``.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 
 from facemanifold.errors import InputError
-from facemanifold.evaluation._common import load_model, pyplot, save_figure, write_csv, write_json
+from facemanifold.evaluation._common import pyplot, save_figure, write_csv, write_json
 from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.manifold.baselines import paper_baselines
+from facemanifold.targets import target
 
 COLUMNS = ["method", "noise", "mean_px", "max_px", "within_2px"]
 DEFAULT_NOISE_PX = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 TV = "Tensor Voting"
+REDUCTION_TARGET = target("highest_level_reduction_vs_best_pca")
 
 
 def alone(A: np.ndarray, c: int, others_below: float = 0.02) -> np.ndarray:
@@ -63,6 +65,11 @@ def _metrics(proj, S0, X_true, X_hat) -> tuple[float, float, float]:
     P_h = proj.project(S0 + X_hat.reshape(-1, 42, 3))
     d = np.linalg.norm(P_h - P_t, axis=-1)  # (n, 42)
     return float(d.mean()), float(d.max(axis=1).mean()), float(100.0 * np.mean(d <= 2.0))
+
+
+def training_paths(model) -> set[str]:
+    """The resolved render folders ``model`` was trained on (from its provenance)."""
+    return {p["path"] for v in model.provenance_.get("sequences", {}).values() for p in v}
 
 
 def evaluate_denoise(model, seqs, out: Path, *, noise_px=DEFAULT_NOISE_PX, repeats: int = 10,
@@ -108,8 +115,8 @@ def evaluate_denoise(model, seqs, out: Path, *, noise_px=DEFAULT_NOISE_PX, repea
 
 
 def check_targets(rows: list[dict], levels: list[float]) -> dict:
-    """TV best on all three metrics at every level from the second; at the highest
-    level its mean error at least 25 % below the best PCA variant."""
+    """TV best on all three metrics at every level from the second; at the highest level
+    its mean error below the best PCA variant's by the ``REDUCTION_TARGET`` share."""
     best_everywhere, failures = True, []
     for lv in levels[1:]:
         at = [r for r in rows if r["noise"] == float(lv) and r["method"] != "Initial"]
@@ -128,7 +135,7 @@ def check_targets(rows: list[dict], levels: list[float]) -> dict:
     reduction = 1.0 - tv_top / pca_top if pca_top > 0 else 0.0
     return {"tv_best_from_second_level": best_everywhere, "failures": failures,
             "highest_level_reduction_vs_best_pca": reduction,
-            "highest_level_target_met": reduction >= 0.25}
+            "highest_level_target_met": REDUCTION_TARGET.met(reduction)}
 
 
 def plot_denoise(rows: list[dict], path: Path) -> None:
@@ -158,38 +165,3 @@ def format_table(rows: list[dict]) -> str:
                      f"{r['max_px']:>8.3f} {r['within_2px']:>8.1f}")
     return "\n".join(lines)
 
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("denoise", help="Figure 7: denoising vs noise level, TV vs NPCA/SPCA",
-                       description=__doc__.splitlines()[0])
-    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
-    p.add_argument("render_dirs", type=Path, nargs="+", metavar="RENDER_DIR",
-                   help="held-out render folders (not the training ones)")
-    p.add_argument("--out", type=Path, default=Path("eval_denoise"), help="output folder")
-    p.add_argument("--noise-px", type=float, nargs="+", default=list(DEFAULT_NOISE_PX),
-                   help="projected noise standard deviations in px (default: %(default)s)")
-    p.add_argument("--repeats", type=int, default=10, help="perturbations per true shape")
-    p.add_argument("--per-expression", type=int, default=20, help="true shapes per expression")
-    p.add_argument("--source", choices=("groundtruth", "tracked"), default="groundtruth")
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-    from facemanifold.manifold.data import load_sequences
-
-    model = load_model(args.model)
-    seqs = load_sequences(args.render_dirs, args.source)
-    train = {p["path"] for v in model.provenance_.get("sequences", {}).values() for p in v}
-    s = evaluate_denoise(model, seqs, args.out, noise_px=args.noise_px, repeats=args.repeats,
-                         per_expression=args.per_expression, seed=args.seed,
-                         training_paths=train)
-    print(format_table(s["rows"]))
-    t = s["targets"]
-    print(f"TV best on all metrics from the second level: {t['tv_best_from_second_level']}; "
-          f"highest level: TV mean error {100 * t['highest_level_reduction_vs_best_pca']:.0f}% "
-          f"below the best PCA (target 25%): {'met' if t['highest_level_target_met'] else 'NOT met'}")
-    for f in t["failures"]:
-        print(f"  not best: {f}")
-    print(f"outputs in {args.out}")
-    return 0

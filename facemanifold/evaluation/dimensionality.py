@@ -1,20 +1,20 @@
-"""``facemanifold evaluate dimensionality``: paper Table 1, the share of each expression's
-training samples that Tensor Voting classifies as 1-D (target >= 90 %, paper 85-95 %)."""
+"""Paper Table 1: the share of each expression's training samples that Tensor Voting
+classifies as 1-D (target: ``facemanifold.targets``, row ``percent_1d``)."""
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
-from facemanifold.evaluation._common import load_model, pyplot, save_figure, write_csv, write_json
+from facemanifold.evaluation._common import pyplot, save_figure, write_csv, write_json
 from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.targets import target
 
 #: Table 1 of the paper (% classified as 1-D).
 PAPER_TABLE1 = {"surprise": 90.1, "anger": 85.3, "joy": 93.4, "disgust": 95.3, "sadness": 90.1,
                 "eyes_close": 88.7, "blink_left": 92.4, "blink_right": 93.9}
-TARGET_PERCENT = 90.0
+TARGET = target("percent_1d")
 COLUMNS = ["expression", "n_samples", "percent_1d", "paper_percent_1d", "sigma", "L_max"]
 
 
@@ -62,12 +62,12 @@ def evaluate_dimensionality(model, out: Path, *, factors=SENSITIVITY_FACTORS) ->
     out = Path(out)
     rows = table1_rows(model)
     write_csv(out / "dimensionality.csv", rows, COLUMNS)
-    ok = all(r["percent_1d"] >= TARGET_PERCENT for r in rows)
+    ok = all(TARGET.met(r["percent_1d"]) for r in rows)
     sens = sigma_sensitivity(model, factors) if factors else []
     if sens:
         write_csv(out / "dimensionality_sigma.csv", sens,
                   ["expression", "sigma_factor", "sigma", "percent_1d"])
-    summary = {"rows": rows, "target_percent": TARGET_PERCENT, "target_met": ok,
+    summary = {"rows": rows, "target_percent": TARGET.value, "target_met": ok,
                "sigma_sensitivity": sens}
     write_json(out / "dimensionality.json", summary)
     plt = pyplot()
@@ -75,7 +75,7 @@ def evaluate_dimensionality(model, out: Path, *, factors=SENSITIVITY_FACTORS) ->
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [r["percent_1d"] for r in rows], 0.4, label="this model")
     ax.bar(x + 0.2, [r["paper_percent_1d"] for r in rows], 0.4, label="paper Table 1")
-    ax.axhline(TARGET_PERCENT, color="k", ls="--", lw=0.8, label=f"target {TARGET_PERCENT:.0f}%")
+    ax.axhline(TARGET.value, color="k", ls="--", lw=0.8, label=f"target {TARGET.value:.0f}%")
     ax.set_xticks(x, [r["expression"] for r in rows], rotation=30, ha="right")
     ax.set_ylabel("% samples classified 1-D")
     ax.set_ylim(0, 105)
@@ -88,7 +88,7 @@ def evaluate_dimensionality(model, out: Path, *, factors=SENSITIVITY_FACTORS) ->
             rr = [r for r in sens if r["expression"] == e]
             ax.plot([r["sigma_factor"] for r in rr], [r["percent_1d"] for r in rr], marker="o",
                     ms=3, label=e)
-        ax.axhline(TARGET_PERCENT, color="k", ls="--", lw=0.8)
+        ax.axhline(TARGET.value, color="k", ls="--", lw=0.8)
         ax.set_xlabel("sigma / default sigma")
         ax.set_ylabel("% samples classified 1-D")
         ax.legend(fontsize=7)
@@ -98,29 +98,3 @@ def evaluate_dimensionality(model, out: Path, *, factors=SENSITIVITY_FACTORS) ->
     save_figure(fig, out / "dimensionality.png", dpi=110)
     return summary
 
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("dimensionality", help="Table 1: share of training samples voted 1-D",
-                       description=__doc__.splitlines()[0])
-    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
-    p.add_argument("--out", type=Path, default=Path("eval_dimensionality"),
-                   help="output folder (default: %(default)s)")
-    p.add_argument("--sigma-factors", type=float, nargs="*", default=list(SENSITIVITY_FACTORS),
-                   help="re-vote at these multiples of sigma for the sensitivity table "
-                   "(default: %(default)s; none to skip)")
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-    summary = evaluate_dimensionality(load_model(args.model), args.out, factors=args.sigma_factors)
-    print(format_table1(summary["rows"]))
-    sens = summary["sigma_sensitivity"]
-    factors = sorted({r["sigma_factor"] for r in sens})
-    if sens:
-        print("sensitivity (% 1-D at sigma x " + ", ".join(f"{f:g}" for f in factors) + "):")
-    for e in EXPRESSIONS if sens else ():
-        vals = [r["percent_1d"] for r in sens if r["expression"] == e]
-        print(f"  {e:<12} " + " ".join(f"{v:5.1f}" for v in vals))
-    print(f"target >= {TARGET_PERCENT:.0f}% for every expression: "
-          f"{'met' if summary['target_met'] else 'NOT met'}; outputs in {args.out}")
-    return 0

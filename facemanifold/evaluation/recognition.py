@@ -1,10 +1,12 @@
-"""``facemanifold evaluate recognition``: expression label and activation level on held-out frames.
+"""Expression label and activation level on held-out frames (``facemanifold evaluate
+recognition``); targets: ``facemanifold.targets``, rows ``recognition_accuracy`` and
+``recognition_spearman``.
 
 - Accuracy: argmax of the eq. 9 posterior on held-out frames whose ground-truth
-  activation of one expression is >= 0.5 while no other is active (target >= 95 %).
+  activation of one expression is >= 0.5 while no other is active.
 - Activation level: Spearman rank correlation between L of an expression's
   manifold (Algorithm 2) and that expression's ground-truth activation over the
-  held-out frames where no other expression is active (target >= 0.98 each), with
+  held-out frames where no other expression is active (each expression), with
   L / L_max quantised to ``L_RESOLUTION`` so that tied ground truth (held apex,
   neutral frames) is not ranked by rounding noise. ``spearman_active`` repeats it on
   the frames where the expression is active (a > 0), free of the neutral ties.
@@ -13,18 +15,18 @@ Optional ``noise_px`` perturbs the deformations first (3-D Gaussian, as denoise)
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 from scipy.stats import spearmanr
 
-from facemanifold.evaluation._common import load_model, pyplot, save_figure, write_csv, write_json
+from facemanifold.evaluation._common import pyplot, save_figure, write_csv, write_json
 from facemanifold.evaluation.denoise import alone
 from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.targets import target
 
 COLUMNS = ["expression", "n_frames", "n_active", "accuracy", "spearman", "spearman_active"]
-ACC_TARGET, RHO_TARGET = 0.95, 0.98
+ACC_TARGET, RHO_TARGET = target("recognition_accuracy"), target("recognition_spearman")
 #: L_scaled is compared at this resolution (0.1 % of the training range) for Spearman.
 L_RESOLUTION = 1e-3
 
@@ -87,9 +89,9 @@ def evaluate_recognition(model, seqs, out: Path, *, active: float = 0.5, noise_p
         "confusion": {"labels": list(EXPRESSIONS), "matrix": confusion.tolist()},
         "mixed_frames": {"n": int(len(mixed)),
                          "argmax_is_an_active_expression": float(mixed.mean()) if len(mixed) else None},
-        "targets": {"accuracy": ACC_TARGET, "spearman": RHO_TARGET,
-                    "accuracy_met": acc >= ACC_TARGET,
-                    "spearman_met": all(r["spearman"] >= RHO_TARGET for r in rows)},
+        "targets": {"accuracy": ACC_TARGET.value, "spearman": RHO_TARGET.value,
+                    "accuracy_met": ACC_TARGET.met(acc),
+                    "spearman_met": all(RHO_TARGET.met(r["spearman"]) for r in rows)},
         "held_out": [str(s.path) for s in seqs],
     }
     summary = _json_safe(summary)
@@ -123,35 +125,3 @@ def _json_safe(obj):
         return None
     return obj
 
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("recognition", help="expression accuracy and L-vs-activation correlation",
-                       description=__doc__.splitlines()[0])
-    p.add_argument("model", type=Path, help="model file from `facemanifold train`")
-    p.add_argument("render_dirs", type=Path, nargs="+", metavar="RENDER_DIR",
-                   help="held-out render folders")
-    p.add_argument("--out", type=Path, default=Path("eval_recognition"), help="output folder")
-    p.add_argument("--noise-px", type=float, default=0.0, help="optional perturbation (px)")
-    p.add_argument("--source", choices=("groundtruth", "tracked"), default="groundtruth")
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-    from facemanifold.manifold.data import load_sequences
-
-    s = evaluate_recognition(load_model(args.model), load_sequences(args.render_dirs, args.source),
-                             args.out, noise_px=args.noise_px)
-    print(f"{'expression':<12} {'frames':>6} {'active':>6} {'acc':>6} {'spearman':>8} {'(a > 0)':>8}")
-    for r in s["rows"]:
-        acc = "n/a" if r["accuracy"] is None else f"{100 * r['accuracy']:.1f}%"
-        rho = "n/a" if r["spearman"] is None else f"{r['spearman']:.4f}"
-        rho_a = "n/a" if r["spearman_active"] is None else f"{r['spearman_active']:.4f}"
-        print(f"{r['expression']:<12} {r['n_frames']:>6} {r['n_active']:>6} {acc:>6} {rho:>8} {rho_a:>8}")
-    t = s["targets"]
-    mx = s["mixed_frames"]
-    if mx["n"]:
-        print(f"frames with two active expressions: {mx['n']}, argmax is one of them in "
-              f"{100 * mx['argmax_is_an_active_expression']:.1f}%")
-    print(f"accuracy {100 * s['accuracy']:.1f}% (target 95%: {'met' if t['accuracy_met'] else 'NOT met'}); "
-          f"Spearman >= 0.98 everywhere: {'met' if t['spearman_met'] else 'NOT met'}; outputs in {args.out}")
-    return 0

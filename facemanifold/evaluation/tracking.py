@@ -20,8 +20,6 @@ Metrics (``metrics.json``), on frames the tracker reports as successful unless n
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 from pathlib import Path
 
@@ -33,8 +31,11 @@ from facemanifold.geometry import rodrigues, rotation_angle_deg
 from facemanifold.io.groundtruth import load_groundtruth
 from facemanifold.io.track import read_track_csv
 from facemanifold.landmarks import N_LANDMARKS, OUTER_EYE_CORNERS
+from facemanifold.targets import target
 
 NME_MAX = 0.08
+#: The targets recorded in ``metrics.json`` (values from ``facemanifold.targets``).
+TARGETS = ("landmarks_2d_mean_px", "landmarks_2d_p95_px", "lost_frames", "rotation_mean_deg")
 
 
 def load_track(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -160,8 +161,7 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
         "rotation_deg": _stats(rot),
         "translation_mm": _stats(tra),
         "expressions": expr_metrics,
-        "targets": {"landmarks_2d_mean_px": 1.5, "landmarks_2d_p95_px": 4.0, "lost_frames": 0,
-                    "rotation_mean_deg": 1.5},
+        "targets": {name: target(name).value for name in TARGETS},
     }
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "metrics.json", metrics)
@@ -225,25 +225,3 @@ def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n)
     axs[-1].set_xlabel("frame")
     save_figure(fig, out / "expressions_over_time.png", dpi=110)
 
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "tracking",
-        help="tracker vs ground truth: landmark, pose and expression errors (section 5.2)",
-        description="Compare TRACK_DIR/track.csv with RENDER_DIR/groundtruth.json; writes "
-                    "metrics.json and plots into --out.",
-    )
-    p.add_argument("track_dir", type=Path, metavar="TRACK_DIR")
-    p.add_argument("render_dir", type=Path, metavar="RENDER_DIR")
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--no-plots", action="store_true")
-    p.set_defaults(func=_run)
-
-
-def _run(args: argparse.Namespace) -> int:
-    m = evaluate_tracking(args.track_dir, args.render_dir, args.out, plots=not args.no_plots)
-    short = {"success_rate": m["success_rate"], "landmarks_2d_px": m["landmarks_2d_px"]["mean"],
-             "rotation_deg": m["rotation_deg"]["mean"],
-             "expression_accuracy": m["expressions"]["accuracy"]}
-    print(json.dumps(short))
-    return 0
