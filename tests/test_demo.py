@@ -1,5 +1,6 @@
-"""``facemanifold demo``: the stage runner (resume, force, invalidation) and the quick demo
-run for real, end to end (Blender renders, training, evaluations, tracking, report)."""
+"""``facemanifold demo``: the stage cache (resume, force, invalidation), the demo's scene
+specs, the stage table and the report's sections, and the quick demo run for real, end to
+end (Blender renders, training, evaluations, tracking, report)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,13 @@ from pathlib import Path
 
 import pytest
 
+from facemanifold.demo.stage_cache import StageRunner
 from facemanifold.landmarks import EXPRESSIONS
-from facemanifold.pipeline import StageRunner
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
 
 
-# ------------------------------------------------------------------ StageRunner (fast)
+# ------------------------------------------------------------------ stage cache (fast)
 def test_stage_runner_reuse_force_and_dependencies(tmp_path):
     calls = []
 
@@ -71,14 +74,16 @@ def test_stage_runner_interrupted_stage_is_redone(tmp_path):
 
 
 def test_quick_specs_are_valid(tmp_path):
-    from facemanifold.demo import DemoConfig, combined_train_spec, test_spec, train_spec, views_spec
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.scenes import combined_train_spec, test_spec, train_spec, views_spec
     from facemanifold.scenespec import load_spec
 
     quick, full = DemoConfig.make(True), DemoConfig.make(False)
     text, blocks = combined_train_spec(quick)
     assert list(blocks) == list(EXPRESSIONS)
     for name, t in (("comb", text), ("test", test_spec(quick)), ("views", views_spec(full)),
-                    ("train", train_spec("joy", quick)), ("full_test", test_spec(full))):
+                    ("quick_views", views_spec(quick)), ("train", train_spec("joy", quick)),
+                    ("full_test", test_spec(full))):
         p = tmp_path / f"{name}.toml"
         p.write_text(t)
         spec = load_spec(p)
@@ -87,13 +92,115 @@ def test_quick_specs_are_valid(tmp_path):
     assert load_spec(tmp_path / "test.toml").camera.width == 320
 
 
-def test_shipped_views_spec_matches_the_demo():
-    """scenes/views.toml (for sessions by hand) is the demo's views sequence at eval quality."""
-    from facemanifold.demo import DemoConfig, views_spec
+def test_full_demo_renders_the_shipped_views_spec():
+    """scenes/views.toml is the one source: the full demo renders it as shipped, at the
+    demo's render quality."""
+    import tomllib
 
-    shipped = (Path(__file__).parents[1] / "scenes" / "views.toml").read_text(encoding="utf-8")
-    body = "".join(line for line in shipped.splitlines(keepends=True) if not line.startswith("#"))
-    assert body == views_spec(DemoConfig(quality="eval"))
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.scenes import views_spec
+
+    shipped = tomllib.loads((SCENES / "views.toml").read_text(encoding="utf-8"))
+    cfg = DemoConfig.make(False)
+    assert tomllib.loads(views_spec(cfg)) == {**shipped, "quality": cfg.quality}
+
+
+def test_quick_views_retime_keeps_every_stop_in_order():
+    """--quick plays scenes/views.toml in fewer frames: keys strictly increasing and inside
+    the clip, the same head poses and expression keys in the same order."""
+    import tomllib
+
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.scenes import views_spec
+
+    shipped = tomllib.loads((SCENES / "views.toml").read_text(encoding="utf-8"))
+    cfg = DemoConfig.make(True)
+    quick = tomllib.loads(views_spec(cfg))
+    assert quick["frames"] == cfg.views_frames < shipped["frames"]
+    assert quick["camera"]["resolution"] == list(cfg.resolution)
+    for channel in ("pose", "expressions"):
+        frames = [k["frame"] for k in quick[channel]]
+        assert frames[0] == 0 and all(b > a for a, b in zip(frames, frames[1:]))
+        assert frames[-1] <= quick["frames"] - 1
+        strip = lambda keys: [{k: v for k, v in key.items() if k != "frame"} for key in keys]  # noqa: E731
+        assert strip(quick[channel]) == strip(shipped[channel])
+    # the retime keeps each key within a frame of its scaled position (the eye actions
+    # still play during the holds)
+    s = (quick["frames"] - 1) / (shipped["frames"] - 1)
+    for channel in ("pose", "expressions"):
+        for a, b in zip(shipped[channel], quick[channel]):
+            assert abs(b["frame"] - a["frame"] * s) <= 1.5
+
+
+def test_demo_specs_for_the_full_run_are_the_shipped_specs_retimed():
+    """The full run's specs: the training specs and scenes/test.toml as shipped (plus the
+    demo's quality/resolution where it sets them), the held-out specs re-timed."""
+    import tomllib
+
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.scenes import (
+        HELDOUT_FRAMES,
+        TRAIN_DIR,
+        heldout_spec,
+        test_spec,
+        train_spec,
+    )
+
+    full = DemoConfig.make(False)
+    assert tomllib.loads(test_spec(full)) == tomllib.loads((SCENES / "test.toml").read_text())
+    for e in EXPRESSIONS:
+        shipped = tomllib.loads((TRAIN_DIR / f"{e}.toml").read_text())
+        assert tomllib.loads(train_spec(e, full)) == shipped
+        held = tomllib.loads(heldout_spec(TRAIN_DIR / f"{e}.toml"))
+        assert held["frames"] == HELDOUT_FRAMES and held["seed"] == 7
+
+
+# ------------------------------------------------------------------ stage table (fast)
+@pytest.mark.parametrize("quick", [True, False])
+def test_stage_table_declares_unique_outputs_and_earlier_deps(quick):
+    from facemanifold.demo import STAGES, DemoConfig
+    from facemanifold.demo.stages import stage_outputs
+
+    cfg = DemoConfig.make(quick)
+    outputs = stage_outputs(cfg)
+    paths = [p for outs in outputs.values() for p in outs.values()]
+    assert len(paths) == len(set(paths)), "two stages (or outputs) declare the same path"
+    assert all(not Path(p).is_absolute() and ".." not in Path(p).parts for p in paths)
+    seen = set()
+    for stage in STAGES:
+        if not stage.enabled(cfg):
+            continue
+        assert set(stage.deps(cfg)) <= seen, f"{stage.name} depends on a later stage"
+        assert stage.outputs(cfg), f"{stage.name} declares no output"
+        seen.add(stage.name)
+    assert ("render_heldout" in outputs) == (not quick)
+
+
+@pytest.mark.parametrize("quick", [True, False])
+def test_report_reads_only_declared_outputs(quick):
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.report import SECTIONS, Figure
+    from facemanifold.demo.stages import stage_outputs
+
+    outputs = stage_outputs(DemoConfig.make(quick))
+    for section in SECTIONS:
+        for block in section.blocks:
+            if isinstance(block, Figure) and not block.optional:
+                assert block.output in outputs[block.stage], (section.title, block)
+    assert "sigma_figure" in outputs["dimensionality"] or quick
+
+
+def test_report_on_an_empty_folder_names_missing_figures(tmp_path):
+    """write_report with nothing produced: every figure is a 'not produced' note."""
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.report import write_report
+    from facemanifold.demo.stages import stage_outputs
+
+    cfg = DemoConfig.make(True)
+    path = write_report(tmp_path, {"mode": "quick", "config": cfg.key(), "targets": []},
+                        stage_outputs(cfg))
+    html = path.read_text()
+    assert "tracked_contact_sheet.png was not produced" in html and "<img" not in html
 
 
 # ------------------------------------------------------------------ the quick demo (real)
@@ -138,6 +245,16 @@ def test_quick_demo_end_to_end(tmp_path, blender_env):
     for f in ("figure4.png", "tracked_contact_sheet.png", "track/overlay.mp4", "model/model.npz",
               "model/detectors.npz", "eval/denoise/denoise.png", "synthesis/blink_left/strip.png"):
         assert (out / f).is_file(), f
+    # every output the stage table declares for the quick run was produced
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.stages import stage_outputs
+
+    for stage, outs in stage_outputs(DemoConfig.make(True)).items():
+        for name, rel in outs.items():
+            assert (out / rel).is_file(), (stage, name, rel)
+    # every check carries its target's source
+    assert all(c["source"] in ("paper", "project") for c in m["targets"])
+    assert "where each target comes from" in html
     # a second run reuses every stage (nothing is rendered again)
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     m2 = json.loads((out / "metrics.json").read_text())

@@ -1,5 +1,5 @@
 """The CLI on small synthetic render folders: train, evaluate (dimensionality, denoise,
-recognition), synthesize; the tracked source."""
+recognition), synthesize; the tracked source; the training and synthesis flows."""
 
 from __future__ import annotations
 
@@ -166,11 +166,48 @@ def test_tracked_source(renders, tmp_path, capsys):
 
 
 def test_heldout_specs_are_valid_and_retimed(tmp_path):
-    from facemanifold.evaluation.heldout import N_FRAMES, write_heldout_specs
+    from facemanifold.demo.scenes import HELDOUT_FRAMES, write_heldout_specs
     from facemanifold.scenespec import load_spec
 
     paths = write_heldout_specs(tmp_path)
     assert len(paths) == 8
     for p in paths:
         spec = load_spec(p)
-        assert spec.frames == N_FRAMES and spec.seed == 7
+        assert spec.frames == HELDOUT_FRAMES and spec.seed == 7
+
+
+def test_train_model_from_blocks_of_one_folder(renders, tmp_path):
+    """One folder playing every expression in turn, split by frame blocks (the quick demo's
+    combined render): each manifold gets its block's frames, the provenance records it."""
+    from types import SimpleNamespace
+
+    from facemanifold.errors import InputError
+    from facemanifold.manifold.data import load_sequence
+    from facemanifold.manifold.training import _block_samples, train_model
+
+    _, train, _ = renders
+    seq = load_sequence(train[0])
+    n = len(seq.X) // 8
+    blocks = {e: [k * n, (k + 1) * n] for k, e in enumerate(EXPRESSIONS)}
+    samples, prov = _block_samples(seq, blocks)
+    for k, e in enumerate(EXPRESSIONS):
+        assert np.array_equal(samples[e], seq.X[k * n:(k + 1) * n])
+        assert prov[e][0]["block"] == blocks[e] and prov[e][0]["frames"] == n
+    with pytest.raises(InputError, match="one render folder"):
+        train_model(train[:2], blocks=blocks)
+    with pytest.raises(InputError, match="no frame block"):
+        _block_samples(SimpleNamespace(X=seq.X, frames=seq.frames, path=seq.path,
+                                       source="groundtruth"), {"joy": [0, 3]})
+
+
+def test_synthesize_flow_is_the_cli(trained, tmp_path):
+    """evaluate_synthesis (the demo's flow) writes what `facemanifold synthesize` writes."""
+    from facemanifold.evaluation._common import load_model
+    from facemanifold.evaluation.synthesis import evaluate_synthesis
+
+    s = evaluate_synthesis(load_model(trained), "joy", tmp_path / "lib", frames=5)
+    assert main(["synthesize", str(trained), "--expression", "joy", "--frames", "5",
+                 "--out", str(tmp_path / "cli")]) == 0
+    for f in ("synthesis.json", "shapes.json"):
+        assert (tmp_path / "lib" / f).read_bytes() == (tmp_path / "cli" / f).read_bytes()
+    assert s == json.loads((tmp_path / "lib" / "synthesis.json").read_text())

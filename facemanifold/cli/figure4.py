@@ -18,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from facemanifold.demos.figure4 import run_figure4_demo
+    from facemanifold.evaluation.figure4 import run_figure4_demo
 
     summary = run_figure4_demo(args.out, seed=args.seed)
     print(summary)

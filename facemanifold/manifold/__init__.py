@@ -13,7 +13,7 @@ Command line (render folders from ``facemanifold render SPEC --out DIR --gt-only
 
     facemanifold train train/* --out model.npz                  # prints Table 1
     facemanifold evaluate dimensionality model.npz --out eval/dim
-    python -m facemanifold.evaluation.heldout heldout_specs/     # re-timed specs
+    python -m facemanifold.demo.scenes heldout_specs/           # re-timed specs
     facemanifold evaluate denoise model.npz heldout/* --out eval/denoise      # Figure 7
     facemanifold evaluate recognition model.npz heldout/* --out eval/recognition
     facemanifold synthesize model.npz --expression blink_left --frames 20 --out synth

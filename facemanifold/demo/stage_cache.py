@@ -1,4 +1,5 @@
-"""Resumable stages for long jobs (``facemanifold demo``).
+"""The demo's stage cache: a stage's outputs are reused by a later run unless they are
+missing, its settings changed or a stage it depends on was redone.
 
 A stage is complete when its marker ``DIR/.stages/<name>.json`` exists; the
 marker is written atomically *after* every output of the stage, so an
@@ -40,6 +41,9 @@ def _log(msg: str) -> None:
 
 @dataclass
 class StageRunner:
+    """Runs named stages in ``out_dir`` (markers in ``out_dir/.stages``); records each
+    stage's seconds, result, whether it was reused, its stamp and the load average."""
+
     out_dir: Path
     force: bool = False
     log: Callable[[str], None] = _log
@@ -58,9 +62,6 @@ class StageRunner:
         except (OSError, ValueError):
             return None
         return doc if isinstance(doc, dict) else None
-
-    def is_done(self, name: str) -> bool:
-        return not self.force and self._marker(name).is_file()
 
     def stamp(self, name: str) -> str | None:
         """The current stamp of stage ``name`` (from this run or its marker)."""

@@ -1,0 +1,187 @@
+"""The demo's ``metrics.json`` (keys in the README's table) and its checks: each measured
+figure against its row of ``facemanifold.targets``."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from facemanifold.demo.config import DemoConfig
+from facemanifold.targets import REFERENCE_WIDTH_PX, Target, target
+
+if TYPE_CHECKING:  # pragma: no cover
+    from facemanifold.demo.job import Demo
+
+
+def machine_info() -> dict:
+    info = {"platform": platform.platform(), "python": platform.python_version(),
+            "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "hostname": platform.node()}
+    try:
+        info["cpu_affinity"] = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        pass
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu_model"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        mem = Path("/proc/meminfo").read_text().split("\n", 1)[0].split()
+        info["memory_gb"] = round(int(mem[1]) / 1024**2, 1)
+    except (OSError, IndexError, ValueError):
+        pass
+    try:
+        root = Path(__file__).resolve().parents[2]
+        info["git_commit"] = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                                            capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    from facemanifold import __version__
+
+    info["facemanifold"] = __version__
+    return info
+
+
+def _get(d, *keys):
+    for k in keys:
+        if not isinstance(d, dict):
+            return None
+        d = d.get(k)
+    return d
+
+
+def demo_metrics(demo: Demo, *, load_start) -> dict:
+    """metrics.json (``timings``: seconds of each stage when it last ran; ``total`` their
+    sum is added by :meth:`Demo.run <facemanifold.demo.job.Demo.run>`, with
+    ``this_run_wall_s``)."""
+    def jload(stage, output):
+        if output not in demo.outputs.get(stage, {}):
+            return None
+        try:
+            return json.loads(demo.path(stage, output).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+
+    dim = jload("dimensionality", "summary") or {}
+    den = jload("denoise", "summary") or {}
+    trk = jload("score", "metrics") or {}
+    tj = jload("track", "json") or {}
+    syn = jload("synthesize", "summary") or {}
+    rec = jload("recognition", "summary") or {}
+    ex = trk.get("expressions", {})
+    runner = demo.runner
+
+    tracking = {
+        "mean_px": _get(trk, "landmarks_2d_px", "mean"),
+        "p95_px": _get(trk, "landmarks_2d_px", "p95"),
+        "nme": _get(trk, "nme_outer_eye", "mean"),
+        "rot_err_deg": _get(trk, "rotation_deg", "mean"),
+        "trans_err_mm": _get(trk, "translation_mm", "mean"),
+        "expr_accuracy": ex.get("accuracy"),
+        "L_pearson": ex.get("pearson_L", {}),
+        "activation_pearson": ex.get("pearson_activation", {}),
+        "blink_f1": {eye: _get(ex, "blink", eye, "f1") for eye in ("left", "right")},
+        "fps": tj.get("tracking_fps"),
+        "success_rate": trk.get("success_rate"),
+        "lost_frames": trk.get("lost_frames"),
+        "frames": trk.get("frames"),
+        "landmarks_3d_mm": _get(trk, "landmarks_3d_mm", "mean"),
+        "auc_nme_0.08": _get(trk, "nme_outer_eye", "auc_at_0.08"),
+    }
+    timings = {k: round(v, 3) for k, v in runner.timings.items() if "." not in k}
+    return {
+        "format": "facemanifold.demo", "version": 1,
+        "mode": "quick" if demo.cfg.quick else "full",
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "dimensionality": {r["expression"]: r["percent_1d"] / 100.0 for r in dim.get("rows", [])},
+        "denoise": [{k: r[k] for k in ("method", "noise", "mean_px", "max_px", "within_2px")}
+                    for r in den.get("rows", [])],
+        "tracking": tracking,
+        "recognition": {"accuracy": rec.get("accuracy"),
+                        "spearman": {r["expression"]: r.get("spearman")
+                                     for r in rec.get("rows", [])}},
+        "synthesis": {k: syn.get(k) for k in ("expression", "frames", "L_max",
+                                              "max_displacement_px",
+                                              "training_roundtrip_max_px")},
+        "figure4": _get(runner.results, "figure4", "summary"),
+        "targets": checks(dim, den, trk, tj, demo.cfg, rec),
+        "timings": timings,
+        "reused": {k: v for k, v in runner.reused.items() if "." not in k},
+        "load_average": {"start": [round(x, 2) for x in load_start],
+                         "end": [round(x, 2) for x in os.getloadavg()],
+                         "stages_1min": {k: v for k, v in runner.loads.items() if "." not in k}},
+        "machine": machine_info(),
+        "config": demo.cfg.key(),
+    }
+
+
+def checks(dim: dict, den: dict, trk: dict, tj: dict, cfg: DemoConfig,
+           rec: dict | None = None) -> list[dict]:
+    """The checks the report lists: group, name, value, target text, passed (None: no
+    target), note, and the target's source ("paper" or "project") and reference."""
+    width = cfg.width_px
+    out: list[dict] = []
+
+    def add(t: Target, value, passed, *, item: str | None = None, text: str | None = None,
+            note: str = "") -> None:
+        out.append({"group": t.group, "name": t.label.format(item), "value": value,
+                     "target": t.text(width) if text is None else text,
+                     "passed": None if passed is None else bool(passed), "note": note,
+                     "source": t.source, "reference": t.reference})
+
+    t = target("percent_1d")
+    for r in dim.get("rows", []):
+        add(t, round(r["percent_1d"], 1), t.met(r["percent_1d"]), item=r["expression"],
+            text=f"{t.text()} (paper {r['paper_percent_1d']:.1f} %)")
+    d = den.get("targets", {})
+    if d:
+        t = target("tv_best_from_second_level")
+        best = d["tv_best_from_second_level"]
+        add(t, "yes" if best else f"no ({len(d['failures'])} misses)", t.met(best))
+        t = target("highest_level_reduction_vs_best_pca")
+        red = d["highest_level_reduction_vs_best_pca"]
+        add(t, f"{100 * red:.0f} %", t.met(red))
+    if rec and rec.get("accuracy") is not None:
+        t = target("recognition_accuracy")
+        add(t, round(rec["accuracy"], 3), t.met(rec["accuracy"]))
+    if trk:
+        lm = trk["landmarks_2d_px"]
+        scaled = "" if width in (None, REFERENCE_WIDTH_PX) else \
+            f" (scaled to this {width}-px-wide video)"
+        if lm.get("mean") is not None:
+            for name, v in (("landmarks_2d_mean_px", lm["mean"]), ("landmarks_2d_p95_px", lm["p95"])):
+                t = target(name)
+                add(t, round(v, 2), t.met(v, width), text=t.text(width) + scaled)
+        t = target("lost_frames")
+        add(t, trk["lost_frames"], t.met(trk["lost_frames"]))
+        rot = trk["rotation_deg"].get("mean")
+        if rot is not None:
+            t = target("rotation_mean_deg")
+            add(t, round(rot, 2), t.met(rot))
+        ex = trk.get("expressions", {})
+        acc = ex.get("accuracy")
+        t = target("expression_accuracy")
+        add(t, None if acc is None else round(acc, 3), None if acc is None else t.met(acc))
+        t = target("activation_pearson")
+        for expr, r in (ex.get("pearson_activation") or ex.get("pearson_L") or {}).items():
+            if r is not None:  # None: the expression is absent from the test clip
+                add(t, round(r, 3), t.met(r), item=expr)
+        t = target("blink_f1")
+        for eye in ("left", "right"):
+            f1 = (ex.get("blink", {}).get(eye) or {}).get("f1")
+            if f1 is not None:
+                add(t, round(f1, 3), t.met(f1), item=eye)
+        fps = tj.get("tracking_fps")
+        if fps is not None:
+            t = target("tracking_fps")
+            add(t, round(fps, 1), t.met(fps),
+                note="the machine's load average is listed beside the timings")
+    return out

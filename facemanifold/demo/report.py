@@ -1,0 +1,450 @@
+"""The demo's ``report.html``: self-contained (images inline as base64).
+
+The page is a header, the list of checks, one section per result (``SECTIONS``: title,
+prose, the checks of one group of ``facemanifold.targets``, figures by the stage output
+that holds them, tables) and the machine and timings. ``write_report(out_dir, metrics,
+outputs)`` reads the figures at the stage outputs named in ``outputs`` ({stage: {output:
+path relative to out_dir}}, from ``facemanifold.demo.stages``) and the numbers from
+``metrics`` (the content of ``metrics.json``).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from facemanifold.evaluation.dimensionality import PAPER_TABLE1
+from facemanifold.io.atomic import write_text
+from facemanifold.targets import target
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;
+margin:2em auto;padding:0 1em;color:#222;line-height:1.45}
+h1{font-size:1.7em;margin-bottom:.2em}h2{border-bottom:2px solid #ddd;padding-bottom:.2em;
+margin-top:2em}table{border-collapse:collapse;margin:.8em 0;font-size:.92em}
+td,th{border:1px solid #ccc;padding:.25em .6em;text-align:left}th{background:#f3f3f3}
+td.num{text-align:right;font-variant-numeric:tabular-nums}
+.pass{color:#0a7a2f;font-weight:bold}.miss{color:#b3261e;font-weight:bold}.na{color:#888}
+figure{margin:1em 0}figure img{max-width:100%;border:1px solid #ddd}
+figcaption{font-size:.9em;color:#444;margin-top:.3em}.lead{font-size:1.05em}
+.small{font-size:.85em;color:#555}code{background:#f5f5f5;padding:0 .2em}
+.summary{display:flex;gap:1em;flex-wrap:wrap}.card{border:1px solid #ddd;border-radius:6px;
+padding:.6em 1em;min-width:10em}.card b{font-size:1.4em;display:block}
+"""
+
+
+# ------------------------------------------------------------------ HTML pieces
+def _img(path: Path) -> str | None:
+    path = Path(path)
+    if not path.is_file():
+        return None
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f"data:image/png;base64,{data}"
+
+
+def _figure(path: Path, caption: str) -> str:
+    src = _img(path)
+    if src is None:
+        return f'<p class="na">({html.escape(Path(path).name)} was not produced)</p>'
+    return (f'<figure><img src="{src}" alt="{html.escape(Path(path).name)}">'
+            f"<figcaption>{caption}</figcaption></figure>")
+
+
+def _mark(passed) -> str:
+    if passed is None:
+        return '<span class="na">&ndash;</span>'
+    return '<span class="pass">&#10004; pass</span>' if passed else '<span class="miss">&#10008; miss</span>'
+
+
+def _fmt(v, digits: int = 3) -> str:
+    if v is None:
+        return '<span class="na">n/a</span>'
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.{digits}g}" if abs(v) < 1e4 else f"{v:.0f}"
+    return html.escape(str(v))
+
+
+def _table(header: list[str], rows: list[list[str]], num_cols: set[int] = frozenset()) -> str:
+    h = "".join(f"<th>{html.escape(c)}</th>" for c in header)
+    body = "".join("<tr>" + "".join(f'<td class="num">{c}</td>' if i in num_cols else f"<td>{c}</td>"
+                                   for i, c in enumerate(r)) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{body}</table>"
+
+
+def _checks(targets: list[dict], group: str) -> str:
+    rows = [[html.escape(t["name"]), _fmt(t["value"]), html.escape(str(t["target"])),
+             _mark(t["passed"])] for t in targets if t["group"] == group]
+    if not rows:
+        return ""
+    return _table(["check", "measured", "target", ""], rows, {1})
+
+
+def _source(check: dict) -> str:
+    """A check's source: "paper, <where>" or "project[; what the paper says]"."""
+    src, ref = check.get("source"), check.get("reference") or ""
+    if src == "paper":
+        return html.escape(f"paper, {ref}")
+    if src == "project":
+        return html.escape("project" + (f"; {ref}" if ref else ""))
+    return '<span class="na">n/a</span>'
+
+
+# ------------------------------------------------------------------ the sections
+@dataclass(frozen=True)
+class Page:
+    """What a block renders from: the demo folder, its stage outputs and the metrics."""
+
+    out: Path
+    outputs: dict[str, dict[str, str]]
+    m: dict
+
+    def path(self, stage: str, output: str) -> Path | None:
+        rel = self.outputs.get(stage, {}).get(output)
+        return None if rel is None else self.out / rel
+
+
+Text = str | Callable[[Page], str]
+
+
+def _text(t: Text, page: Page) -> str:
+    return t(page) if callable(t) else t
+
+
+@dataclass(frozen=True)
+class Prose:
+    html: Text  # one paragraph (HTML)
+
+    def render(self, page: Page) -> list[str]:
+        return [_text(self.html, page)]
+
+
+@dataclass(frozen=True)
+class Checks:
+    group: str  # the group of ``facemanifold.targets`` whose checks are listed
+
+    def render(self, page: Page) -> list[str]:
+        return [_checks(page.m.get("targets", []), self.group)]
+
+
+@dataclass(frozen=True)
+class Figure:
+    stage: str
+    output: str
+    caption: Text
+    optional: bool = False  # shown only when the stage declares the output in this run
+
+    def render(self, page: Page) -> list[str]:
+        path = page.path(self.stage, self.output)
+        if path is None:
+            if self.optional:
+                return []
+            raise KeyError(f"report: {self.stage} declares no output {self.output!r}")
+        return [_figure(path, _text(self.caption, page))]
+
+
+@dataclass(frozen=True)
+class Parts:
+    make: Callable[[Page], list[str]]  # any number of HTML parts (none: nothing to show)
+
+    def render(self, page: Page) -> list[str]:
+        return self.make(page)
+
+
+@dataclass(frozen=True)
+class Section:
+    title: str
+    blocks: tuple[Prose | Checks | Figure | Parts, ...]
+
+    def render(self, page: Page) -> list[str]:
+        parts = [f"<h2>{self.title}</h2>"]
+        for block in self.blocks:
+            parts += block.render(page)
+        return parts
+
+
+def _table1_prose(page: Page) -> str:
+    t = target("percent_1d")
+    lo, hi = min(PAPER_TABLE1.values()), max(PAPER_TABLE1.values())
+    return ("<p>For each expression, the share of its training shapes that Tensor Voting "
+            f"classifies as lying on a 1-D curve. The paper found {lo:.0f}-{hi:.0f} % (its "
+            f"Table 1); the target, the project's, is at least {t.value:.0f} % for every "
+            "expression.</p>")
+
+
+def _denoise_prose(page: Page) -> str:
+    best, red = target("tv_best_from_second_level"), target("highest_level_reduction_vs_best_pca")
+    return ("<p>True face shapes from sequences not used for training were disturbed with "
+            "random noise of growing size (x axis, pixels), then cleaned by projecting them "
+            "onto the learned manifolds (Tensor Voting, thick black line) or onto PCA "
+            "models (NPCA/SPCA at 90/85/75 % energy). Lower error and more points within "
+            "2 px is better. Targets: the manifolds are best on all three measures from the "
+            f"second noise level on (the paper's finding, {html.escape(best.reference)}), "
+            f"and at the highest level at least {red.shown()} below the best PCA (the "
+            "project's).</p>")
+
+
+def _denoise_table(page: Page) -> list[str]:
+    den = page.m.get("denoise", [])
+    if not den:
+        return []
+    levels = sorted({r["noise"] for r in den})
+    show = [lv for lv in levels if lv in (levels[0], levels[len(levels) // 2], levels[-1])]
+    rows = [[html.escape(r["method"]), _fmt(r["noise"]), _fmt(r["mean_px"]), _fmt(r["max_px"]),
+             _fmt(r["within_2px"])] for r in den if r["noise"] in show]
+    return [_table(["method", "noise (px)", "mean px", "max px", "% within 2 px"], rows,
+                   {1, 2, 3, 4})]
+
+
+def _recognition_prose(page: Page) -> str:
+    t = target("recognition_accuracy")
+    return ("<p>Before tracking: given the true 3-D shape of a held-out frame, does the "
+            "model name the right expression (the most probable of the eight, on frames "
+            f"where one expression is at least half on)? Target (the project's): at least "
+            f"{100 * t.value:.0f} %. This separates the model's own accuracy from the "
+            "tracker's below.</p>")
+
+
+def _tracking_prose(page: Page) -> str:
+    overlay = page.path("track", "overlay")
+    link = (f"<a href='{page.outputs['track']['overlay']}'>{page.outputs['track']['overlay']}</a>"
+            if overlay is not None and overlay.is_file()
+            else "<span class='na'>overlay.mp4 not produced</span>")
+    mean, p95 = target("landmarks_2d_mean_px"), target("landmarks_2d_p95_px")
+    lost, rot = target("lost_frames"), target("rotation_mean_deg")
+    lost_text = "no lost frame" if lost.value == 0 else f"at most {lost.value} lost frames"
+    return ("<p>The tracker saw only the video's pixels, the camera calibration and the "
+            "neutral face mesh; the ground truth was used for scoring only. The tracked "
+            f"video with landmarks, head direction and expression bars: {link} (next to "
+            "this report). Targets (the project's, for a 640-px-wide video like the paper's "
+            f"evaluation images): mean landmark error &le; {mean.value:g} px, 95 % of errors "
+            f"&le; {p95.value:g} px, {lost_text}, head rotation error &le; "
+            f"{rot.value:g}&deg;.</p>")
+
+
+def _tracking_measures(page: Page) -> list[str]:
+    tr = page.m.get("tracking", {})
+    rows = [["2-D landmark error, mean / 95th percentile (px)",
+             f"{_fmt(tr.get('mean_px'))} / {_fmt(tr.get('p95_px'))}"],
+            ["normalised error (per outer-eye-corner distance)", _fmt(tr.get("nme"))],
+            ["3-D landmark error, mean (mm)", _fmt(tr.get("landmarks_3d_mm"))],
+            ["head rotation / translation error, mean", f"{_fmt(tr.get('rot_err_deg'))}&deg; / "
+                                                         f"{_fmt(tr.get('trans_err_mm'))} mm"],
+            ["frames tracked / lost", f"{_fmt(tr.get('frames'))} / {_fmt(tr.get('lost_frames'))}"],
+            ["expression accuracy (argmax of the probability)", _fmt(tr.get("expr_accuracy"))],
+            ["blink detection F1, left / right eye",
+             f"{_fmt(tr.get('blink_f1', {}).get('left'))} / {_fmt(tr.get('blink_f1', {}).get('right'))}"],
+            ["tracking speed (frames/s)", _fmt(tr.get("fps"))]]
+    return [_table(["measure", "value"], rows, {1})]
+
+
+def _pearson_table(page: Page) -> list[str]:
+    tr = page.m.get("tracking", {})
+    lp = tr.get("L_pearson") or {}
+    ap = tr.get("activation_pearson") or {}
+    if not (lp or ap):
+        return []
+    names = list(ap or lp)
+    return ["<p>How well the estimated strength follows the true one (Pearson r, 1 = "
+            "perfect): the activation estimate, and the raw manifold coordinate L (high "
+            "on a blink manifold whenever both eyes close, so lower for the blinks):</p>",
+            _table(["expression", "r (activation)", "r (L)"],
+                   [[html.escape(e), _fmt(ap.get(e)), _fmt(lp.get(e))] for e in names], {1, 2})]
+
+
+def _synthesis_prose(page: Page) -> str:
+    syn = page.m.get("synthesis") or {}
+    return ("<p>Algorithm 1 walks along the learned left-blink manifold from neutral to the "
+            "closed eye and rebuilds the face shape at each step (red; grey is the neutral "
+            f"face). Largest landmark motion {_fmt(syn.get('max_displacement_px'))} px; "
+            f"rebuilding the training shapes from their position on the curve is off by at "
+            f"most {_fmt(syn.get('training_roundtrip_max_px'))} px.</p>")
+
+
+#: The result sections, in page order.
+SECTIONS: tuple[Section, ...] = (
+    Section("Tensor Voting on a curve (Figure 4)", (
+        Prose("<p>The tool that finds the expression curves, shown in 2-D: from noisy points "
+              "on a curve mixed with random outliers, Tensor Voting estimates the curve's "
+              "direction at every point (left) and how strongly each place looks like part "
+              "of a curve (right). Target: the arrows follow the curve and the curve stands "
+              "out from the outliers.</p>"),
+        Figure("figure4", "figure", lambda page: html.escape(str(page.m.get("figure4") or ""))),
+    )),
+    Section("Are the expressions one-dimensional? (Table 1)", (
+        Prose(_table1_prose),
+        Checks("Table 1"),
+        Figure("dimensionality", "figure",
+               lambda page: "Blue: this model; orange: the paper's Table 1; dashed: the "
+                            f"{target('percent_1d').value:.0f} % target."),
+        Figure("dimensionality", "sigma_figure",
+               "The same share when Tensor Voting's scale is changed: a flat curve means the "
+               "result does not hinge on one setting.", optional=True),
+    )),
+    Section("Removing noise from face shapes (Figure 7)", (
+        Prose(_denoise_prose),
+        Checks("Figure 7"),
+        Figure("denoise", "figure", "Left to right: mean error per point, largest error among "
+                                    "the 42 points, share of points within 2 px."),
+        Parts(_denoise_table),
+    )),
+    Section("Recognising the expression from a face shape", (
+        Prose(_recognition_prose),
+        Checks("Recognition"),
+        Figure("recognition", "figure",
+               "Left: estimated strength L against the true activation (a rising line is "
+               "good). Right: which expression was named (columns) for each true one (rows); "
+               "a full diagonal is perfect."),
+    )),
+    Section("Tracking the test video (Figures 8-10)", (
+        Prose(_tracking_prose),
+        Checks("Tracking"),
+        Parts(_tracking_measures),
+        Figure("contact_sheet", "sheet",
+               "Tracked frames: green dots are the tracker's landmarks, white crosses the true "
+               "ones; the arrows are the tracked head axes (red x, green y, blue z: the face's "
+               "forward direction). Each tile gives its mean error."),
+        Figure("score", "expressions",
+               "Like the paper's Figures 9-10: for each expression, the true activation "
+               "(black), the tracker's probability that the face shows it (blue), its "
+               "coordinate L on that expression's manifold (red dashed) and the activation "
+               "estimate (green: one face expression and one eye action at a time, each "
+               "weighted by its probability). Good: green follows black."),
+        Parts(_pearson_table),
+        Figure("score", "pose", "Head yaw, pitch and roll: truth (black) and tracked (orange "
+                                "dashed)."),
+        Figure("score", "errors", "Errors frame by frame; red bands mark lost frames."),
+        Figure("score", "ced", "Share of frames (y) whose normalised error is below x: higher "
+                               "and further left is better."),
+    )),
+    Section("Making a blink from the model (Figure 11)", (
+        Prose(_synthesis_prose),
+        Figure("synthesize", "strip", "Left blink, neutral to apex."),
+    )),
+    Section("Rendered input", (
+        Figure("render_test", "contact_sheet",
+               "The test video as rendered, with its true landmarks (green: visible, red: "
+               "hidden)."),
+    )),
+)
+
+
+# ------------------------------------------------------------------ the page
+def _head(m: dict) -> list[str]:
+    tr = m.get("tracking", {})
+    targets = m.get("targets", [])
+    n_pass = sum(1 for t in targets if t["passed"])
+    n_check = sum(1 for t in targets if t["passed"] is not None)
+    quick = m.get("mode") == "quick"
+    res = m.get("config", {}).get("resolution") or [640, 480]
+    parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'>"
+             f"<title>facemanifold demo report</title><style>{CSS}</style></head><body>"]
+    parts.append("<h1>facemanifold: 3-D face tracking and expression inference</h1>")
+    parts.append(
+        "<p class='lead'>This report was written by <code>facemanifold demo"
+        f"{' --quick' if quick else ''}</code>. It reproduces, on a synthetic face rendered with "
+        "Blender (so every frame has exact ground truth), the method of Liao &amp; Medioni, "
+        "<i>3D Face Tracking and Expression Inference from a 2D Sequence Using Manifold "
+        "Learning</i> (CVPR 2008): each facial expression (joy, surprise, a blink, ...) is "
+        "learned as a one-dimensional curve (a <i>manifold</i>) in the space of 3-D face "
+        "shapes, and these curves are then used to clean up noisy shapes and to recognise "
+        "which expression the face shows, and how strongly, while a tracker follows the head "
+        "in a video.</p>")
+    if quick:
+        parts.append(
+            f"<p class='small'><b>Quick mode:</b> smaller video ({res[0]}x{res[1]}), fewer frames "
+            "and a lighter evaluation protocol than the full run; the eight training sequences "
+            "are played one after another in one render. Numbers are indicative only; run "
+            "<code>facemanifold demo</code> without <code>--quick</code> for the full protocol."
+            "</p>")
+    parts.append("<div class='summary'>")
+    cards = [("checks passed", f"{n_pass} / {n_check}"),
+             ("landmark error", f"{_fmt(tr.get('mean_px'))} px"),
+             ("head rotation error", f"{_fmt(tr.get('rot_err_deg'))}&deg;"),
+             ("expression accuracy", _fmt(None if tr.get('expr_accuracy') is None
+                                          else round(100 * tr['expr_accuracy'], 1)) + " %"),
+             ("tracking speed", f"{_fmt(tr.get('fps'))} frames/s"),
+             ("total time", f"{_fmt(m.get('timings', {}).get('total'))} s")]
+    for title, val in cards:
+        parts.append(f"<div class='card'>{html.escape(title)}<b>{val}</b></div>")
+    parts.append("</div>")
+
+    parts.append("<h2>What was done</h2><ol>")
+    steps = [
+        "<b>Rendered</b> the eight training sequences (a frontal face going from neutral to "
+        "one expression and back), a test sequence (the head turns up to &plusmn;30&deg; while "
+        "the face shows the eight expressions in turn, blinks and two mixed expressions)"
+        + ("" if quick else ", held-out versions of the training sequences (re-timed, for the "
+           "denoising test)") + " and a head-turning sequence to train the landmark detectors.",
+        "<b>Learned</b> one expression manifold per expression from the training sequences' "
+        "42 ground-truth 3-D landmarks, with Tensor Voting (Table 1, Figure 4).",
+        "<b>Denoised</b> held-out face shapes with added noise by projecting them onto the "
+        "manifolds, against PCA baselines (Figure 7).",
+        "<b>Trained</b> per-landmark detectors on the training videos and <b>tracked</b> the "
+        "test video from its pixels only (Algorithm 3): head pose, 3-D landmarks and, every "
+        "frame, the probability and strength of each expression (Figures 8-10).",
+        "<b>Scored</b> the track against the renderer's ground truth and <b>synthesised</b> a "
+        "blink from the learned model (Algorithm 1, Figure 11).",
+    ]
+    parts += [f"<li>{s}</li>" for s in steps] + ["</ol>"]
+
+    parts.append("<h2>All checks</h2>")
+    parts.append("<p class='small'>The last column says where each target comes from: the "
+                 "paper (its table, figure or section) or this project (with what the paper "
+                 "reports on the same quantity, if anything); &ndash; means the number is "
+                 "reported without a target.</p>")
+    rows = [[html.escape(t["group"]), html.escape(t["name"]), _fmt(t["value"]),
+             html.escape(str(t["target"])), _mark(t["passed"]), _source(t)] for t in targets]
+    parts.append(_table(["part", "check", "measured", "target", "", "source"], rows, {2}))
+    return parts
+
+
+def _machine(m: dict, outputs: dict[str, dict[str, str]]) -> list[str]:
+    parts = ["<h2>Machine and timings</h2>"]
+    mach = m.get("machine", {})
+    mrows = [[html.escape(k), html.escape(str(v))] for k, v in mach.items()]
+    la = m.get("load_average", {})
+    mrows.append(["load average (1, 5, 15 min) at start / end",
+                  f"{la.get('start')} / {la.get('end')}"])
+    parts.append(_table(["", ""], mrows))
+    parts.append("<p class='small'>Times are wall-clock seconds on this machine; a stage marked "
+                 "<i>reused</i> was finished by an earlier run and its time is that run's. A busy "
+                 "machine (load average above the number of CPUs) inflates them.</p>")
+    reused = m.get("reused", {})
+    loads = la.get("stages_1min") or {}
+    rows = [[html.escape(k), _fmt(v), _fmt(loads.get(k)), "reused" if reused.get(k) else ""]
+            for k, v in m.get("timings", {}).items()]
+    parts.append(_table(["stage", "seconds", "load average at its end", ""], rows, {1, 2}))
+    parts.append(f"<p class='small'>This invocation took {_fmt(m.get('this_run_wall_s'))} s "
+                 "(stages reused from earlier runs cost nearly nothing).</p>")
+    folders = []
+    for stage in outputs.values():
+        for rel in stage.values():
+            top = rel.split("/", 1)[0]
+            if "/" in rel and top not in folders:
+                folders.append(top)
+    listed = ", ".join(f"<code>{f}/</code>" for f in ("model", "eval", "track", "renders")
+                       if f in folders)
+    parts.append(f"<p class='small'>Outputs: <code>metrics.json</code> (all numbers above), "
+                 f"{listed}. Created {html.escape(str(m.get('created')))}.</p>")
+    return parts
+
+
+def write_report(out_dir: str | os.PathLike, m: dict, outputs: dict[str, dict[str, str]]) -> Path:
+    """``out_dir/report.html`` from ``metrics`` and the stage ``outputs`` (see the module
+    docstring); returns its path."""
+    out = Path(out_dir)
+    page = Page(out, outputs, m)
+    parts = _head(m)
+    for section in SECTIONS:
+        parts += section.render(page)
+    parts += _machine(m, outputs)
+    parts.append("</body></html>\n")
+    path = out / "report.html"
+    write_text(path, "\n".join(parts))
+    return path

@@ -1,1 +1,0 @@
-"""Small self-contained demonstrations (figures of the paper)."""
