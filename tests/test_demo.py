@@ -122,7 +122,7 @@ def test_quick_views_retime_keeps_every_stop_in_order():
         frames = [k["frame"] for k in quick[channel]]
         assert frames[0] == 0 and all(b > a for a, b in zip(frames, frames[1:]))
         assert frames[-1] <= quick["frames"] - 1
-        strip = lambda keys: [{k: v for k, v in key.items() if k != "frame"} for key in keys]  # noqa: E731
+        strip = lambda keys: [{k: v for k, v in key.items() if k != "frame"} for key in keys]
         assert strip(quick[channel]) == strip(shipped[channel])
     # the retime keeps each key within a frame of its scaled position (the eye actions
     # still play during the holds)
