@@ -29,9 +29,10 @@ from pathlib import Path
 from facemanifold.demo.config import DemoConfig
 from facemanifold.io.atomic import write_text
 from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.resources import scenes_dir
 from facemanifold.scenespec import dumps_spec
 
-SCENES = Path(__file__).resolve().parents[2] / "scenes"
+SCENES = scenes_dir()
 TRAIN_DIR = SCENES / "train"
 #: Held-out variant of a training spec: its four expression keys move to these frames
 #: (a slower onset than the training specs' 4, 16, 23, 35, so the shapes fall between

@@ -76,7 +76,8 @@ def read_camera(path: str | os.PathLike) -> CameraFile:
 
 
 def write_camera(path: str | os.PathLike, K: np.ndarray, image_size: tuple[int, int]) -> None:
-    """Write ``camera.json`` atomically: K (3, 3) px and image_size (w, h) px."""
+    """Write ``camera.json`` atomically: K (3, 3) px, to 1e-6 px as in ``groundtruth.json``
+    (so a render's two files hold the same K), and image_size (w, h) px."""
     write_json(path, {"format": CAMERA_FORMAT, "version": CAMERA_VERSION,
-                      "K": np.asarray(K).tolist(),
+                      "K": np.round(np.asarray(K, dtype=float), 6).tolist(),
                       "image_size": [int(image_size[0]), int(image_size[1])]})
