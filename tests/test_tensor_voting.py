@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from facemanifold import InputError, NotFittedError, TensorVoting, TensorVotingQuery
-from facemanifold.tensor_voting import tensor_voting
+from facemanifold.tensor_voting import _backend, _estimator, _kernel, _solvers, tensor_voting
 
 
 # ----------------------------------------------------------------- helpers
@@ -61,9 +61,9 @@ def oracle_oriented_tensor(tv: TensorVoting, y: np.ndarray, voters: np.ndarray) 
         v = y - X[j]
         length = np.linalg.norm(v)
         decay = np.exp(-(length**2) / sigma**2)
-        for t in range(tv._voter_dims[j] + 1):
-            g = tv._voter_weights[j, t]
-            basis = tv._voter_basis[j, :, :t]
+        for t in range(tv._table.dims[j] + 1):
+            g = tv._table.weights[j, t]
+            basis = tv._table.basis[j, :, :t]
             proj = np.eye(n_dim) - basis @ basis.T
             v_n = proj @ v
             if length == 0 or np.linalg.norm(v_n) <= 1e-9 * length:
@@ -99,7 +99,7 @@ def test_ball_pass_equals_weighted_unit_offset_oracle(n, n_dim, max_dim):
     rng = np.random.default_rng(1)
     X = rng.normal(size=(n, n_dim))
     tv = TensorVoting(sigma=1.5, max_voters=n, radius=1e6, max_dim=max_dim).fit(X)
-    lam = tv.ball_eigenvalues_ * tv._ball_scale  # ascending, lambda_D first
+    lam = tv.ball_eigenvalues_ * tv._table.ball_scale  # ascending, lambda_D first
     top = lam[:, -1]  # lambda_1: the eigenvalue of every direction not stored
     for i in range(n):
         others = np.delete(np.arange(n), i)
@@ -108,7 +108,7 @@ def test_ball_pass_equals_weighted_unit_offset_oracle(n, n_dim, max_dim):
         w = np.exp(-(length**2) / tv.sigma_**2)
         vhat = v / length[:, None]
         expected = w.sum() * np.eye(n_dim) - (vhat * w[:, None]).T @ vhat
-        basis = tv._voter_basis[i]
+        basis = tv._table.basis[i]
         rebuilt = top[i] * np.eye(n_dim) + (basis * (lam[i, :max_dim] - top[i])) @ basis.T
         np.testing.assert_allclose(rebuilt, expected, atol=1e-10 * w.sum())
         np.testing.assert_allclose(lam[i], np.linalg.eigvalsh(expected)[: max_dim + 1], atol=1e-10)
@@ -125,7 +125,7 @@ def test_fast_accumulation_matches_dense_oracle(n, n_dim, max_dim, seed, monkeyp
         def no_dense(*args):
             raise AssertionError("dense fallback used")
 
-        monkeypatch.setattr(sys.modules["facemanifold.tensor_voting"], "_dense_eigen", no_dense)
+        monkeypatch.setattr(_solvers, "dense_eigen", no_dense)
     rng = np.random.default_rng(seed)
     if seed == 0:
         X, _ = curve_in_high_dim(rng, n, n_dim, noise=0.02)
@@ -133,7 +133,7 @@ def test_fast_accumulation_matches_dense_oracle(n, n_dim, max_dim, seed, monkeyp
         X = rng.normal(size=(n, n_dim)) * np.r_[np.full(3, 3.0), np.full(n_dim - 3, 0.3)]
     tv = TensorVoting(sigma=None, k=3, max_voters=n, radius=1e6, max_dim=max_dim).fit(X)
     if seed == 3:
-        assert len(set(tv._voter_dims.tolist())) > 1, "want voters of several dimensions"
+        assert len(set(tv._table.dims.tolist())) > 1, "want voters of several dimensions"
     receivers = np.vstack([X[:2], X[:3].mean(axis=0), X[0] + 0.3 * rng.normal(size=n_dim)])
     result = tv.query(receivers)
     q = result.eigenvalues.shape[1]
@@ -152,7 +152,7 @@ def test_fast_accumulation_matches_dense_oracle(n, n_dim, max_dim, seed, monkeyp
 @pytest.mark.parametrize("search", ["brute-force", "kd-tree"])
 def test_query_at_samples_reproduces_oriented_pass(search, monkeypatch):
     if search == "kd-tree":
-        monkeypatch.setattr(sys.modules["facemanifold.tensor_voting"], "_BRUTE_FORCE_MAX", 0)
+        monkeypatch.setattr(_estimator, "_BRUTE_FORCE_MAX", 0)
     rng = np.random.default_rng(3)
     X, _ = curve_in_high_dim(rng, 80, 20, noise=0.01)
     tv = TensorVoting().fit(X)
@@ -254,17 +254,16 @@ def assert_fast_matches_exact(tv, Y, dim=1, max_angle_deg=0.5, max_rel_saliency=
 
 def count_fast_fallbacks(monkeypatch):
     """Patch the fast solver to count queries it hands to the exact solver."""
-    module = sys.modules["facemanifold.tensor_voting"]
     calls = {"fast": 0, "fallback": 0}
-    original = module.TensorVoting._receive_fast
+    original = _solvers.receive_fast
 
-    def counted(self, *args):
-        result = original(self, *args)
+    def counted(*args):
+        result = original(*args)
         calls["fast"] += 1
         calls["fallback"] += result is None
         return result
 
-    monkeypatch.setattr(module.TensorVoting, "_receive_fast", counted)
+    monkeypatch.setattr(_solvers, "receive_fast", counted)
     return calls
 
 
@@ -317,7 +316,7 @@ def test_fast_solver_with_voters_of_several_dimensions():
     rng = np.random.default_rng(3)
     X = rng.normal(size=(60, 40)) * np.r_[np.full(3, 3.0), np.full(37, 0.3)]
     tv = TensorVoting(k=3, max_voters=20, radius=1e6, max_dim=5).fit(X)
-    assert len(set(tv._voter_dims.tolist())) > 1
+    assert len(set(tv._table.dims.tolist())) > 1
     Y = np.vstack([X[:10], X[:10] + 0.3 * rng.normal(size=(10, 40))])
     for dim in (1, 2):
         assert_fast_matches_exact(tv, Y, dim=dim)
@@ -338,8 +337,7 @@ def test_query_without_scipy_lapack(monkeypatch):
     tv = TensorVoting().fit(X)
     Y = X[:12] + 0.05 * rng.normal(size=(12, 40))
     with_lapack = tv.query(Y, dim=2, solver="exact")
-    module = sys.modules["facemanifold.tensor_voting"]
-    monkeypatch.setattr(module, "_lapack", lambda: None)
+    monkeypatch.setattr(_backend, "lapack", lambda: None)
     numpy_only = tv.query(Y, dim=2, solver="exact")
     np.testing.assert_allclose(
         numpy_only.eigenvalues, with_lapack.eigenvalues, rtol=1e-9, atol=1e-12
@@ -357,9 +355,8 @@ def test_fast_query_without_scipy_blas(monkeypatch):
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     Y = np.vstack([X[:5], X[20:40] + 0.2 * tv.sigma_ * normals])
     with_blas = [tv.query(y, dim=1) for y in Y]
-    module = sys.modules["facemanifold.tensor_voting"]
-    monkeypatch.setattr(module, "_blas", lambda: None)
-    monkeypatch.setattr(module, "_lapack", lambda: None)
+    monkeypatch.setattr(_backend, "blas", lambda: None)
+    monkeypatch.setattr(_backend, "lapack", lambda: None)
     for y, a in zip(Y, with_blas):
         b = tv.query(y, dim=1)
         assert np.array_equal(a.n_voters, b.n_voters)
@@ -369,19 +366,18 @@ def test_fast_query_without_scipy_blas(monkeypatch):
 
 def test_subspace_iteration_past_the_first_check():
     """A tolerance the first Rayleigh-Ritz check misses: re-orthonormalised steps converge."""
-    module = sys.modules["facemanifold.tensor_voting"]
     rng = np.random.default_rng(8)
     X, _ = curve_in_high_dim(rng, 200, 126, noise=0.002)
     tv = TensorVoting().fit(X)
     y = X[50] + 0.2 * tv.sigma_ * rng.normal(size=126) / np.sqrt(126)
     vid, near = tv._search(y)
-    R, K, a, coef = tv._kernel_dim1(y, vid)
+    R, K, a, coef = _kernel.kernel_dim1(tv._table, y, vid)
     W = R.T @ K @ R
     mu, vec = np.linalg.eigh(W)
     first = tv._sample_tangents[near, :, 0]
     second = coef @ R
-    assert module._top_two(R, K, first, second, tol=1e-12, max_iter=2) is None
-    mu1, mu2, u = module._top_two(R, K, first, second, tol=1e-7, max_iter=20)
+    assert _solvers.top_two(R, K, first, second, tol=1e-12, max_iter=2) is None
+    mu1, mu2, u = _solvers.top_two(R, K, first, second, tol=1e-7, max_iter=20)
     np.testing.assert_allclose([mu1, mu2], mu[::-1][:2], rtol=1e-10)
     np.testing.assert_allclose(abs(u @ vec[:, -1]), 1.0, atol=1e-12)
     np.testing.assert_allclose(u @ u, 1.0, atol=1e-12)
@@ -392,8 +388,8 @@ def test_module_imports_without_scipy():
 
     code = (
         "import sys; sys.modules['scipy'] = None\n"
-        "import facemanifold.tensor_voting as tv\n"
-        "assert tv._lapack() is None and tv._blas() is None\n"
+        "from facemanifold.tensor_voting import _backend\n"
+        "assert _backend.lapack() is None and _backend.blas() is None\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
 
