@@ -1,5 +1,5 @@
 """Expression manifolds on planted synthetic curves: dimension, L, Algorithms 1-2,
-posterior, eq. 11 vs PCA, additive mode."""
+posterior, eq. 11 vs PCA."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.manifold import ExpressionManifold
 from facemanifold.manifold.baselines import paper_baselines
 from facemanifold.manifold.expression_manifold import scale_rule
-from facemanifold.manifold.synthetic import deformation, mixed_deformation, neutral_face
+from facemanifold.manifold.synthetic import deformation, neutral_face
 
 
 @pytest.fixture(scope="module")
@@ -108,24 +108,6 @@ def test_eq11_beats_pca_at_high_noise(model):
     tv = px_err(model.project(noisy, noise_mm=s_mm))
     pca = min(px_err(b.project(noisy)) for b in paper_baselines(model.training_samples()))
     assert tv < 0.75 * pca < px_err(noisy)
-
-
-def test_additive_mode_recovers_simultaneous_expressions(model):
-    g = rng(4)
-    truth = mixed_deformation({"joy": 0.7, "blink_left": 0.8})
-    noisy = truth + g.normal(0.0, 0.1, 126)
-    add = model.additive(noisy)
-    eq11 = model.infer(noisy)
-    err_add = np.linalg.norm(add.X_hat[0] - truth)
-    err_11 = np.linalg.norm(eq11.X_hat - truth)
-    assert err_add < 0.3 * err_11
-    ij, ib = EXPRESSIONS.index("joy"), EXPRESSIONS.index("blink_left")
-    _, Lj = model.project_on("joy", deformation("joy", 0.7))
-    _, Lb = model.project_on("blink_left", deformation("blink_left", 0.8))
-    assert add.L[0, ij] == pytest.approx(Lj, abs=0.05 * model.L_max["joy"])
-    assert add.L[0, ib] == pytest.approx(Lb, abs=0.05 * model.L_max["blink_left"])
-    others = [c for c in range(8) if c not in (ij, ib, EXPRESSIONS.index("eyes_close"))]
-    assert np.all(np.abs(add.L[0, others] / model.L_max_[others]) < 0.1)
 
 
 def test_synthesize_sweeps_neutral_to_apex(model):

@@ -10,7 +10,7 @@ one member of each::
     X ~ X_face + X_eye,   X_g = sum_{c in g} P_g(c | X - X_other) f_c(L_c)     (eq. 11 per g)
 
 with P_g the eq. 9 posterior normalised within the group, fitted by backfitting between
-the two groups (Gauss-Seidel, like :mod:`.additive`): X_face starts as the face group's
+the two groups (Gauss-Seidel; Hastie & Tibshirani 1990): X_face starts as the face group's
 share of the paper's eq. 11 estimate on X, then the eye group is fitted on X - X_face, the
 face group on X - X_eye, the eye group again, ... (``sweeps`` face/eye rounds).
 
@@ -22,11 +22,11 @@ eight manifolds on X (the paper's; its argmax is the dominant expression).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from facemanifold.errors import InputError
+from facemanifold.manifold.mixture import posterior
+from facemanifold.manifold.prior import Inference
 
 #: the eye-action group; every other expression is in the face group
 EYE_GROUP = ("eyes_close", "blink_left", "blink_right")
@@ -37,26 +37,14 @@ def _softmax(ll: np.ndarray) -> np.ndarray:
     return z / z.sum()
 
 
-@dataclass
-class GroupedInference:
-    """X_hat (126,); posterior (8,) eq. 9 on X; L, L_scaled (8,); activation (8,);
-    group_posterior (8,) P_g(c) within each group; expression (argmax of posterior)."""
-
-    X_hat: np.ndarray
-    posterior: np.ndarray
-    L: np.ndarray
-    L_scaled: np.ndarray
-    activation: np.ndarray
-    group_posterior: np.ndarray
-    expression: str
-
-
 class GroupedPrior:
-    """Wrap an :class:`~facemanifold.manifold.model.ExpressionModel` for grouped inference.
+    """Wrap an :class:`~facemanifold.manifold.model.ExpressionModel` for grouped inference;
+    a :class:`~facemanifold.manifold.prior.Prior`.
 
     Parameters
     ----------
-    model : ExpressionModel (fitted)
+    model : ExpressionModel (fitted); only its public ``expressions``, ``L_max``,
+        ``neutral_shape`` and ``infer_per_manifold`` are used
     eye_group : expressions of the eye group (the rest form the face group)
     sweeps : face/eye backfitting rounds after the first eye-group pass (0: one pass each;
         each round costs two Algorithm-2 projections onto all manifolds)
@@ -88,12 +76,15 @@ class GroupedPrior:
     def _pass(self, X: np.ndarray, noise_mm, group: np.ndarray):
         """Eq. 8-11 within ``group`` (bool mask) on X (126,): (X_g, P_g, L_g, eq.-9 posterior,
         eq.-9 posterior mean of the group's share)."""
-        _, post, L, X_per, ll = self.model._infer(X[None], noise_mm)
+        L, X_per, ll = self.model.infer_per_manifold(X[None], noise_mm=noise_mm)
+        post = posterior(ll)
         p = _softmax(ll[0, group])
         return p @ X_per[0, group], p, L[0, group], post[0], post[0, group] @ X_per[0, group]
 
-    def infer(self, X_tilde: np.ndarray, *, noise_mm: float | None = None) -> GroupedInference:
-        """One frame: X_tilde (126,) -> :class:`GroupedInference`."""
+    def infer(self, X_tilde: np.ndarray, *, noise_mm: float | None = None) -> Inference:
+        """One frame: X_tilde (126,) mm -> :class:`~facemanifold.manifold.prior.Inference`
+        with ``activation`` = P_g(c) L_c / L_max_c and ``group_posterior`` = P_g(c);
+        ``noise_mm`` as in :meth:`ExpressionModel.infer`."""
         X = np.asarray(X_tilde, dtype=float).ravel()
         face, eye = ~self.eye, self.eye
         n = len(self.expressions)
@@ -113,6 +104,6 @@ class GroupedPrior:
                     break  # the eye pass would see the same residual
                 X_eye, P[eye], L[eye], _, _ = self._pass(X - X_face, noise_mm, eye)
         Ls = L / self.L_max
-        return GroupedInference(X_hat=X_face + X_eye, posterior=post, L=L, L_scaled=Ls,
-                                activation=P * Ls, group_posterior=P,
-                                expression=self.expressions[int(np.argmax(post))])
+        return Inference(X_hat=X_face + X_eye, posterior=post, L=L, L_scaled=Ls,
+                         activation=P * Ls, group_posterior=P,
+                         expression=self.expressions[int(np.argmax(post))])

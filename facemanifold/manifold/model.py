@@ -41,15 +41,15 @@ import os
 import zipfile
 import zlib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from facemanifold.errors import FileFormatError, InputError, NotFittedError
 from facemanifold.io.atomic import atomic_open
 from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES, N_LANDMARKS, SHAPE_DIM
-from facemanifold.manifold.additive import AdditiveResult, backfit
 from facemanifold.manifold.expression_manifold import Curve, ExpressionManifold
 from facemanifold.manifold.mixture import (
     ManifoldMixture,
@@ -57,6 +57,7 @@ from facemanifold.manifold.mixture import (
     posterior,
     posterior_mean,
 )
+from facemanifold.manifold.prior import BatchInference, Inference
 
 FORMAT = "facemanifold.expression_model"
 VERSION = 1
@@ -90,41 +91,17 @@ class FrontalProjection:
         return np.stack([u, v], axis=-1)
 
 
-@dataclass
-class Inference:
-    """Result of :meth:`ExpressionModel.infer` for one frame (C = 8 expressions).
+class ManifoldProjections(NamedTuple):
+    """:meth:`ExpressionModel.infer_per_manifold` for m frames (E = 8 manifolds).
 
-    ``X_hat`` (126,) eq. 11; ``posterior`` (8,) eq. 9; ``L`` (8,) manifold coordinates
-    (arc length, mm); ``L_scaled`` (8,) L / training maximum; ``X_per_expression``
-    (8, 126) the Algorithm-2 projections; ``log_likelihood`` (8,) eq. 8;
-    ``expression`` the argmax of the posterior.
+    ``L`` (m, E) the Algorithm-2 coordinate on each manifold (arc length, mm);
+    ``X_per_expression`` (m, E, 126) the projections f_TV(L_c; c); ``log_likelihood``
+    (m, E) eq. 8, log P(X, L_c | c).
     """
 
-    X_hat: np.ndarray
-    posterior: np.ndarray
     L: np.ndarray
-    L_scaled: np.ndarray
     X_per_expression: np.ndarray
     log_likelihood: np.ndarray
-    expression: str
-
-
-@dataclass
-class BatchInference:
-    """:meth:`ExpressionModel.infer_batch` for m frames: the fields of :class:`Inference`
-    with a leading frame axis, and ``expression`` a list."""
-
-    X_hat: np.ndarray
-    posterior: np.ndarray
-    L: np.ndarray
-    L_scaled: np.ndarray
-    X_per_expression: np.ndarray
-    log_likelihood: np.ndarray
-    expression: list[str] = field(default_factory=list)
-
-    def __getitem__(self, i: int) -> Inference:
-        return Inference(self.X_hat[i], self.posterior[i], self.L[i], self.L_scaled[i],
-                         self.X_per_expression[i], self.log_likelihood[i], self.expression[i])
 
 
 def _check_deformations(X: np.ndarray, name: str = "X") -> np.ndarray:
@@ -264,14 +241,31 @@ class ExpressionModel:
             self._mix_key = key
         return self._mix_stack
 
-    def _infer(self, X: np.ndarray, noise_mm: float | None):
-        """Eq. 8, 9, 11 on checked X (m, 126): (X_hat, posterior, L, X_per, log_lik)."""
+    def _per_manifold(self, X: np.ndarray, noise_mm: float | None) -> ManifoldProjections:
+        """Algorithm 2 on all 8 manifolds and eq. 8 on checked X (m, 126)."""
         self._check_fitted()
         noise = self.noise_mm if noise_mm is None else float(noise_mm)
         L, X_per = self.curve_.project(X)  # Algorithm 2 on all 8 manifolds
         ll = self._stacked_mixture().log_likelihood(X, L, X_per, noise**2)
+        return ManifoldProjections(L, X_per, ll)
+
+    def _infer(self, X: np.ndarray, noise_mm: float | None):
+        """Eq. 8, 9, 11 on checked X (m, 126): (X_hat, posterior, L, X_per, log_lik)."""
+        L, X_per, ll = self._per_manifold(X, noise_mm)
         post = posterior(ll)
         return posterior_mean(post, X_per), post, L, X_per, ll
+
+    def infer_per_manifold(self, X: np.ndarray, *, noise_mm: float | None = None
+                           ) -> ManifoldProjections:
+        """Each manifold on its own, no mixing: for X (m, 126), Algorithm 2's projection
+        (X_hat_c, L_c) on every manifold c and eq. 8's log P(X, L_c | c), with
+        ``noise_mm`` (mm per coordinate; None: the model's ``noise_mm``) added to Sigma.
+        Eq. 9 (:func:`facemanifold.manifold.mixture.posterior`) and eq. 11 on these give
+        :meth:`infer_batch`. Returns :class:`ManifoldProjections`."""
+        X = _check_deformations(X, "X")
+        if X.ndim != 2:
+            raise InputError(f"X: infer_per_manifold takes (m, {SHAPE_DIM}), got {X.shape}")
+        return self._per_manifold(X, noise_mm)
 
     def infer_batch(self, X_tilde: np.ndarray, *, noise_mm: float | None = None
                     ) -> BatchInference:
@@ -285,13 +279,18 @@ class ExpressionModel:
                               expression=[EXPRESSIONS[i] for i in best])
 
     def infer(self, X_tilde: np.ndarray, *, noise_mm: float | None = None) -> Inference:
-        """One frame: X_tilde (126,) -> :class:`Inference` (paper Algorithm 3, 'Estimate X')."""
+        """One frame (paper Algorithm 3, 'Estimate X'): X_tilde (126,) mm -> :class:`Inference`
+        with ``X_hat`` eq. 11, ``posterior`` eq. 9, ``L`` Algorithm 2 per manifold and
+        ``activation`` = posterior x L_scaled; ``noise_mm`` (mm per coordinate; None: the
+        model's ``noise_mm``) is added to Sigma in eq. 8. The :class:`~.prior.Prior`
+        protocol."""
         X = _check_deformations(X_tilde, "X_tilde")
         if X.ndim != 1:
             raise InputError(f"X_tilde: infer takes one frame (126,), got {X.shape}; use infer_batch")
         X_hat, post, L, X_per, ll = self._infer(X[None], noise_mm)
-        return Inference(X_hat[0], post[0], L[0], L[0] / self.L_max_, X_per[0], ll[0],
-                         EXPRESSIONS[int(np.argmax(post[0]))])
+        return Inference(X_hat=X_hat[0], posterior=post[0], L=L[0], L_scaled=L[0] / self.L_max_,
+                         expression=EXPRESSIONS[int(np.argmax(post[0]))],
+                         X_per_expression=X_per[0], log_likelihood=ll[0])
 
     def project(self, X: np.ndarray, *, noise_mm: float | None = None) -> np.ndarray:
         """Eq. 11 estimate, the baselines' interface: (m, 126) or (126,) -> same shape."""
@@ -301,11 +300,6 @@ class ExpressionModel:
     def project_on(self, expression: str, X: np.ndarray, *, method: str = "table"):
         """Algorithm 2 on one manifold: (X_hat, L) (see ``ExpressionManifold.project``)."""
         return self._manifold(expression).project(X, method=method)
-
-    def additive(self, X: np.ndarray, **kwargs) -> AdditiveResult:
-        """Additive mode X ~ sum_c f_c(L_c) by backfitting (:mod:`.additive`)."""
-        self._check_fitted()
-        return backfit(self.curve_, np.atleast_2d(_check_deformations(X)), **kwargs)
 
     def synthesize(self, expression: str, L, *, scaled: bool = False,
                    method: str = "table") -> np.ndarray:
