@@ -129,12 +129,22 @@ def project_head(points_head: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.nd
 
 
 def backproject_rays(pixels: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pixels (n, 2) -> unit ray directions (n, 3) in the camera frame (inverse of ``project``
-    up to depth)."""
-    pixels = check_points(pixels, 2)
-    homog = np.column_stack([pixels, np.ones(len(pixels))])
-    rays = homog @ np.linalg.inv(np.asarray(K)).T
-    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+    """Pixels (n, 2) -> unit ray directions (n, 3) in the camera frame: the inverse of
+    ``project`` up to depth (``project(s * rays, K) == pixels`` for any s > 0).
+
+    ``K`` is a pinhole intrinsics matrix (upper triangular, ``K[2] = [0, 0, 1]``), so
+    ``K^-1 [u, v, 1]`` is solved in closed form.
+    """
+    pixels = check_points(pixels, 2, "pixels")
+    K = np.asarray(K, dtype=float)
+    if K.shape != (3, 3) or K[0, 0] == 0 or K[1, 1] == 0 or np.any(K[[1, 2, 2], [0, 0, 1]]) \
+            or K[2, 2] != 1:
+        raise InputError(f"K must be a (3, 3) pinhole intrinsics matrix, got {K.tolist()}")
+    yc = (pixels[:, 1] - K[1, 2]) / K[1, 1]
+    xc = (pixels[:, 0] - K[0, 2] - K[0, 1] * yc) / K[0, 0]
+    rays = np.column_stack([xc, yc, np.ones(len(pixels))])
+    rays /= np.sqrt(np.sum(rays**2, axis=1, keepdims=True))
+    return rays
 
 
 def check_points(points: np.ndarray, dim: int, name: str = "points") -> np.ndarray:

@@ -31,7 +31,7 @@ import numpy as np
 import trimesh
 
 from facemanifold.errors import FileFormatError, InputError
-from facemanifold.geometry import check_points
+from facemanifold.geometry import backproject_rays, check_points
 
 
 def load_face_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
@@ -52,10 +52,13 @@ def load_face_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
 
 @dataclass
 class BackprojectResult:
-    """points : (n, 3) head-frame mm; hit : (n,) bool (True: on the mesh, False: fallback)."""
+    """points : (n, 3) head-frame mm; hit : (n,) bool (True: on the mesh, False: fallback);
+    rays : (n, 3) the unit ray directions cast, head frame (each point lies on the ray
+    from the camera centre ``-R^T t`` along its row)."""
 
     points: np.ndarray
     hit: np.ndarray
+    rays: np.ndarray
 
 
 class FaceSurface:
@@ -162,7 +165,7 @@ class FaceSurface:
         Returns
         -------
         BackprojectResult
-            ``points`` (n, 3) in the head frame.
+            ``points`` (n, 3) in the head frame, and the ``rays`` cast.
         """
         pixels = check_points(pixels, 2, "pixels")
         n = self.n_landmarks
@@ -172,11 +175,7 @@ class FaceSurface:
         R = np.asarray(R, float)
         t = np.asarray(t, float).ravel()
         K = np.asarray(K, float)
-        # rays through the pixels (K upper triangular with K[2] = [0, 0, 1])
-        yc = (pixels[:, 1] - K[1, 2]) / K[1, 1]
-        xc = (pixels[:, 0] - K[0, 2] - K[0, 1] * yc) / K[0, 0]
-        d_cam = np.column_stack([xc, yc, np.ones(n)])
-        d_cam /= np.sqrt(np.sum(d_cam**2, axis=1, keepdims=True))
+        d_cam = backproject_rays(pixels, K)
         o = -R.T @ t  # camera centre in the head frame
         d = d_cam @ R  # = (R^T d_cam^T)^T
         s = self._patch_hits(o, d)
@@ -209,7 +208,7 @@ class FaceSurface:
                 # closest point on the ray to the reference landmark
                 sj = np.maximum(np.sum((ref[still] - o) * d[still], axis=1), 0.0)
                 pts[still] = o + sj[:, None] * d[still]
-        return BackprojectResult(points=pts, hit=hit)
+        return BackprojectResult(points=pts, hit=hit, rays=d)
 
     @staticmethod
     def _moller_trumbore(o, dd, v0, e1, e2) -> np.ndarray:
