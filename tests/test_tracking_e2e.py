@@ -14,10 +14,11 @@ import pytest
 from facemanifold.cli import main
 from facemanifold.geometry import rotation_angle_deg
 from facemanifold.landmarks import EXPRESSIONS
+from facemanifold.manifold.prior import Inference, NoPrior, Prior
 from facemanifold.tracking.backproject import FaceSurface
 from facemanifold.tracking.detectors import LandmarkDetectors
 from facemanifold.tracking.synthetic import make_sequence, write_render_dir
-from facemanifold.tracking.tracker import Inference, NoPrior, Prior, Tracker, TrackerConfig
+from facemanifold.tracking.tracker import Tracker, TrackerConfig
 
 
 class LinearPrior:
@@ -32,7 +33,7 @@ class LinearPrior:
         _, s, Vt = np.linalg.svd(B, full_matrices=False)
         self.V = Vt[s > 1e-6]
 
-    def infer(self, X_tilde):
+    def infer(self, X_tilde, *, noise_mm=None):
         X_hat = self.V.T @ (self.V @ X_tilde)
         coef, *_ = np.linalg.lstsq(self.B.T, X_hat, rcond=None)
         L = np.clip(coef, 0, None)
@@ -43,7 +44,8 @@ class LinearPrior:
 @pytest.fixture(scope="module")
 def setup():
     train = make_sequence(20, seed=0, yaw_amp=25)
-    det = LandmarkDetectors().fit(train.frames, train.landmarks_2d, train.euler_deg[:, 0])
+    det = LandmarkDetectors().fit(train.frames, train.landmarks_2d, train.euler_deg,
+                                  eyelids=False, pose_bias=False)
     surf = FaceSurface(train.face.mesh(), train.face.neutral_shape)
     test = make_sequence(16, seed=0, yaw_amp=20, phase=1.3, expressions=("surprise", "joy"))
     return train, det, surf, test
@@ -139,8 +141,9 @@ def test_cli_bad_inputs(render_dirs, tmp_path, capsys):
     test = render_dirs / "test"
     det = tmp_path / "det.npz"
     frames, l2d, S0 = _few(render_dirs)
-    d = LandmarkDetectors(n_views=1).fit(frames, l2d)
-    d.neutral_shape_ = S0  # the synthetic face.ply lists no landmark vertices
+    # the synthetic face.ply lists no landmark vertices: the detectors carry S0
+    d = LandmarkDetectors(n_views=1).fit(frames, l2d, eyelids=False, pose_bias=False,
+                                         neutral_shape=S0)
     d.save(det)
     out = tmp_path / "o"
     base = ["--model", "none", "--detectors", str(det), "--out", str(out)]
@@ -249,7 +252,7 @@ def test_ray_aware_inference_ignores_depth_along_the_rays(setup):
     errs = {}
     for k in (0, 50):
         trk = Tracker(det, surf, test.K, prior, config=TrackerConfig(ray_iter=k, noise_mm=0.7))
-        _, X_hat = trk._infer(X_tilde, S0 + X_tilde, hidden, R, t, 1.0)
+        _, X_hat = trk._infer(X_tilde, d, hidden, t, 1.0)
         errs[k] = np.abs(X_hat - X_true).max()
     assert errs[50] < 0.1 < errs[0]
     assert prior.noise and all(v == 0.7 for v in prior.noise)
@@ -265,8 +268,8 @@ def test_load_prior_kinds(tmp_path):
     from _manifold_fixtures import synthetic_model
 
     from facemanifold.errors import InputError
+    from facemanifold.manifold.prior import NoPrior, SubspacePrior
     from facemanifold.tracking.run import load_prior
-    from facemanifold.tracking.tracker import NoPrior, SubspacePrior
 
     model = synthetic_model()
     path = model.save(tmp_path / "model.npz")

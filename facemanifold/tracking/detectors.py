@@ -19,18 +19,32 @@ Two detector types (``method``):
     normalised patches, positives within 1 px of the landmark, negatives >= 3 px away,
     evaluated at every offset of the search window.
 
-An optional per-eye upper-lid regressor (:func:`fit_lids`, :func:`predict_lids`; ridge on
-the normalised eye patch, ``lid_weights`` in the file; older files load without it).
+:meth:`LandmarkDetectors.fit` also learns, unless told not to:
 
-An optional pose-bias correction (:func:`fit_pose_bias`, ``pose_bias`` in the file): a
-template learnt over many head poses is biased towards its average appearance, so a
-pitched nose tip is found ~0.2 px per degree short of its true position (scenes/test.toml),
-which pulls eq. 10 towards frontal. The offset of each detection from the true landmark
-is regressed, on the training frames, on the head's yaw and pitch (:func:`pose_features`)
-and subtracted at detection time when the caller passes its current pose estimate.
+- a per-eye upper-lid regressor (ridge on the normalised eye patch; placed by
+  :func:`predict_lids`): the upper-lid detectors stay at the open-lid position (the
+  crease above looks like an open lid), so the regressor places each upper lid across
+  the eye axis;
+- a pose-bias correction: a template learnt over many head poses is biased towards its
+  average appearance (a pitched nose tip is found short of its true position), which
+  pulls eq. 10 towards frontal. The offset of each detection from the true landmark is
+  regressed, on the training frames, on the head's yaw and pitch (:func:`pose_features`)
+  and subtracted at detection time when the caller passes its current pose estimate;
+  the residual gives each landmark's ``landmark_sigma_``.
 
-Parameters are saved as NPZ with ``allow_pickle=False`` (boosted models as the YAML text
-of ``cv2.ml`` FileStorage, held in string arrays), never as pickles.
+Detectors file (``FORMAT``, ``VERSION`` 2)
+------------------------------------------
+One NPZ written with ``numpy.savez_compressed`` and read with ``allow_pickle=False``
+(boosted models as the YAML text of ``cv2.ml`` FileStorage, in a string array; never
+pickles). ``meta_json`` (uint8, UTF-8 JSON) holds ``format``, ``version``, the
+constructor ``params`` by name (``method``, ``patch_size``, ``train_radius``, ``sigma``,
+``ridge``, ``n_views``, ``view_yaw``, ``weak_count``, ``ref_rms``, ``blur``, ``seed``) and
+``psr_threshold``. Arrays (V views, n landmarks, p = patch_size): ``ref_shape`` (n, 2),
+``canvas_size`` (2,), ``weights`` (V, n, p, p) float32, ``bias``, ``gain`` (V, n),
+``trained`` (V, n) bool, ``reliability`` (n,); where learnt ``neutral_shape`` (n, 3) mm,
+``lid_weights`` (2, K, 2), ``pose_bias`` (n, 2, 6), ``landmark_sigma`` (n,); for
+``method="boost"`` ``boost_yaml`` (V n,). Version-1 files (scalar ``format`` and
+``version``, positional ``params``/``fparams``) still load.
 
 References
 ----------
@@ -40,8 +54,11 @@ Algorithm 3 ("u^ <- use feature detector at u~").
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -54,7 +71,23 @@ from facemanifold.io.atomic import atomic_temp_path
 from facemanifold.tracking.optical_flow import to_gray
 
 FORMAT = "facemanifold.detectors"
-VERSION = 1
+VERSION = 2
+
+#: the tracker's default detector search: half-window = DEFAULT_SEARCH_SCALE x train_radius
+#: (canonical px; a closing lid or opening mouth moves further in one frame than the
+#: train radius) and a Gaussian preference of DEFAULT_PRIOR_SIGMA canonical px for
+#: positions near the prediction; :meth:`LandmarkDetectors.fit` calibrates its pose-bias
+#: correction at these settings
+DEFAULT_SEARCH_SCALE = 1.5
+DEFAULT_PRIOR_SIGMA = 4.0
+#: median peak-to-sidelobe ratio separating a found face from a lost one, for files that
+#: carry no calibrated ``psr_threshold``
+DEFAULT_PSR_THRESHOLD = 3.5
+
+
+def default_search_radius(train_radius: int, scale: float = DEFAULT_SEARCH_SCALE) -> int:
+    """Detector search half-window (canonical px): ``scale`` x ``train_radius``, at least 1."""
+    return max(1, int(round(scale * train_radius)))
 
 
 def similarity_fit(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -167,26 +200,71 @@ class LandmarkDetectors:
             return 2
         return 0
 
-    def fit(self, images, landmarks_2d: np.ndarray, yaw_deg: np.ndarray | None = None,
-            visible: np.ndarray | None = None) -> LandmarkDetectors:
-        """Train from frames and their ground-truth 2-D landmarks.
+    def fit(self, images, landmarks_2d: np.ndarray, euler_deg: np.ndarray | None = None,
+            visible: np.ndarray | None = None, *, neutral_shape: np.ndarray | None = None,
+            eyelids: bool = True, pose_bias: bool = True, search_radius: int | None = None,
+            prior_sigma: float | None = DEFAULT_PRIOR_SIGMA) -> LandmarkDetectors:
+        """Learn everything the tracker uses from frames and their ground truth.
+
+        1. The patch experts (per view and landmark) and their calibration on training
+           frames: ``psr_threshold_`` (loss of track), ``reliability_`` and
+           ``calib_error_`` (per-landmark detection error, canonical px).
+        2. With ``eyelids``: the per-eye upper-lid regressor ``lid_weights_`` (module
+           docstring), modulated by yaw and pitch when ``euler_deg`` is given.
+        3. With ``pose_bias`` (needs ``euler_deg``): the pose-bias correction
+           ``pose_bias_`` (n, 2, 6) and the per-landmark residual ``landmark_sigma_``
+           (n,), calibrated by detections at ``search_radius`` (canonical px; default
+           :func:`default_search_radius` of ``train_radius``) with ``prior_sigma``: the
+           tracker's default search settings.
+
+        What is not learnt is None (``lid_weights_``, ``pose_bias_``, ``landmark_sigma_``).
 
         Parameters
         ----------
         images : sequence of (h, w) or (h, w, 3) uint8
         landmarks_2d : (F, n, 2) float
-        yaw_deg : (F,) float, optional
-            Ground-truth yaw of each frame, for the view bins (default 0).
+            Ground-truth landmark pixels.
+        euler_deg : (F, 3) float, optional
+            Ground-truth [yaw, pitch, roll] of each frame, degrees (default 0: one view).
         visible : (F, n) bool, optional
             Occluded landmarks are not used as training samples.
+        neutral_shape : (n, 3) float, optional
+            The neutral 3-D landmarks (head frame, mm), kept as ``neutral_shape_`` and saved
+            with the detectors (the tracker's S0 when neither mesh nor model has one).
         """
         self._check_params()
-        self.pose_bias_ = self.landmark_sigma_ = None  # old templates': see fit_pose_bias
+        self.pose_bias_ = self.landmark_sigma_ = self.lid_weights_ = None
         L = np.asarray(landmarks_2d, dtype=float)
         if L.ndim != 3 or L.shape[2] != 2 or len(L) != len(images) or len(L) == 0:
             raise InputError(f"landmarks_2d must be (F, n, 2) with F = {len(images)} frames")
         F, n, _ = L.shape
-        yaw = np.zeros(F) if yaw_deg is None else np.asarray(yaw_deg, float)
+        E = None if euler_deg is None else np.asarray(euler_deg, float)
+        if E is not None and E.shape != (F, 3):
+            raise InputError(f"euler_deg must be ({F}, 3) [yaw, pitch, roll], got {E.shape}")
+        if pose_bias and E is None:
+            raise InputError("the pose-bias correction needs the head pose: pass euler_deg, "
+                             "or pose_bias=False")
+        S0 = None
+        if neutral_shape is not None:
+            S0 = check_points(neutral_shape, 3, "neutral_shape")
+            if len(S0) != n:
+                raise InputError(f"neutral_shape has {len(S0)} landmarks, the frames {n}")
+        self._fit_experts(images, L, np.zeros(F) if E is None else E[:, 0], visible)
+        if eyelids:
+            self._fit_eyelids(images, L, euler_deg=E)
+        if pose_bias:
+            radius = (default_search_radius(self.train_radius) if search_radius is None
+                      else int(search_radius))
+            self._fit_pose_bias(images, L, E, visible, search_radius=radius,
+                                prior_sigma=prior_sigma)
+        self.neutral_shape_ = S0
+        return self
+
+    def _fit_experts(self, images, L: np.ndarray, yaw: np.ndarray,
+                     visible: np.ndarray | None) -> None:
+        """The patch experts and their calibration (step 1 of :meth:`fit`); L (F, n, 2)
+        checked, yaw (F,) degrees."""
+        F, n, _ = L.shape
         vis = np.ones((F, n), bool) if visible is None else np.asarray(visible, bool).copy()
         # a landmark never flagged visible (a ground-truth visibility quirk) trains on all frames
         never = ~vis.any(axis=0)
@@ -277,7 +355,140 @@ class LandmarkDetectors:
             missing = np.nonzero(~self.trained_[0])[0].tolist()
             raise InputError(f"no training samples for landmarks {missing}")
         self._calibrate(images, L, yaw, vis, rng)
-        return self
+
+    def _fit_pose_bias(self, images, landmarks_2d: np.ndarray, euler_deg: np.ndarray,
+                       visible: np.ndarray | None = None, *, search_radius: int | None = None,
+                       prior_sigma: float | None = None, start_px: float = 1.0,
+                       n_jitter: int = 2, seed: int | None = None) -> None:
+        """Learn each detector's systematic offset as a function of head pose.
+
+        Step 3 of :meth:`fit`. Runs :meth:`detect` on training frames from the true
+        landmarks plus ``start_px`` Gaussian noise (image px, like the tracker's
+        prediction), with the tracker's ``search_radius`` and ``prior_sigma``, and fits, per
+        landmark and axis, the offset (canonical px) from the true position by ridge
+        regression on :func:`pose_features`. Sets ``pose_bias_`` (n, 2, 6) and
+        ``landmark_sigma_`` (n,), the RMS residual (canonical px) after the correction: the
+        tracker weights eq. 10 by its inverse square (a nose tip, whose appearance changes
+        most with pose, counts less than an eye corner). ``seed`` (default: the detectors'
+        ``seed``) seeds the start noise.
+
+        Parameters
+        ----------
+        images : sequence of (h, w[, 3]) uint8
+        landmarks_2d : (F, n, 2)
+        euler_deg : (F, 3) ground-truth [yaw, pitch, roll] of each frame
+        visible : (F, n) bool, optional
+        """
+        self._check_fitted()
+        L = np.asarray(landmarks_2d, float)
+        E = np.asarray(euler_deg, float)
+        F, n, _ = L.shape
+        if E.shape != (F, 3):
+            raise InputError(f"euler_deg must be ({F}, 3), got {E.shape}")
+        vis = np.ones((F, n), bool) if visible is None else np.asarray(visible, bool)
+        rng = np.random.default_rng(self.seed if seed is None else seed)
+        phi, off, ok = [], [], []
+        saved = self.pose_bias_
+        self.pose_bias_ = None
+        try:
+            for f in range(F):
+                gray = to_gray(images[f])
+                A = self.canonical_warp(L[f], vis[f] + 1e-3)[:, :2]  # image -> canonical px
+                feat = pose_features(E[f, 0], E[f, 1])
+                for _ in range(n_jitter):
+                    r = self.detect(gray, L[f] + rng.normal(0, start_px, L[f].shape),
+                                    search_radius=search_radius, yaw_deg=E[f, 0],
+                                    prior_sigma=prior_sigma, weights=vis[f] + 1e-3)
+                    phi.append(feat)
+                    off.append((r.points - L[f]) @ A.T)
+                    ok.append(vis[f])
+        finally:
+            self.pose_bias_ = saved
+        Phi, off, ok = np.array(phi), np.array(off), np.array(ok)
+        coef = np.zeros((n, 2, N_POSE_FEATURES))
+        sigma = np.full(n, np.nan)
+        for i in range(n):
+            m = ok[:, i]
+            if m.sum() < 4 * N_POSE_FEATURES:
+                continue
+            X = Phi[m]
+            # robust to the odd failed detection: drop offsets beyond 3 canonical px
+            y = off[m, i]
+            good = np.all(np.abs(y) < 3.0, axis=1)
+            X, y = X[good], y[good]
+            if len(X) < 4 * N_POSE_FEATURES:
+                continue
+            A = X.T @ X + POSE_BIAS_RIDGE * len(X) * np.diag(np.r_[0.0, np.ones(N_POSE_FEATURES - 1)])
+            coef[i] = np.linalg.solve(A, X.T @ y).T
+            sigma[i] = np.sqrt(np.mean(np.sum((y - X @ coef[i].T) ** 2, axis=1)))
+        sigma[~np.isfinite(sigma)] = np.nanmax(sigma) if np.isfinite(sigma).any() else 1.0
+        self.pose_bias_ = coef
+        self.landmark_sigma_ = np.maximum(sigma, 0.05)
+
+    def _fit_eyelids(self, images, landmarks_2d: np.ndarray, *, n_jitter: int = 8,
+                     jitter_px: float = 0.5, seed: int | None = None,
+                     euler_deg: np.ndarray | None = None) -> None:
+        """Fit the per-eye upper-lid regressor (ridge on the normalised eye patch); step 2
+        of :meth:`fit`, sets ``lid_weights_``.
+
+        Target: each upper-lid landmark's offset from the corners' midpoint along the eye's
+        vertical axis, in eye widths. The warp and the corners are jittered (``jitter_px``
+        canonical px), like the tracker's estimate; the upper lids in the jittered estimate
+        are left at random open/closed positions so the warp does not leak the answer. With
+        ``euler_deg`` (F, 3) the weights are modulated by the head's yaw and pitch
+        (:func:`lid_pose_features`); :func:`predict_lids` then needs the current pose.
+        ``seed`` (default: the detectors' ``seed``) seeds the jitter.
+        """
+        self._check_fitted()
+        L = np.asarray(landmarks_2d, float)
+        rng = np.random.default_rng(self.seed if seed is None else seed)
+        idx = _lid_indices()
+        n_w = LID_FEATURES + 1 if euler_deg is None else LID_FEATURES * len(LID_POSE_TERMS) + 1
+        E = None if euler_deg is None else np.asarray(euler_deg, float)
+        if E is not None and E.shape != (len(L), 3):
+            raise InputError(f"euler_deg must be ({len(L)}, 3), got {E.shape}")
+        feats: list[list[np.ndarray]] = [[], []]
+        targ: list[list[np.ndarray]] = [[], []]
+        for f in range(len(L)):
+            gray = to_gray(images[f])
+            for _ in range(n_jitter):
+                est = L[f] + rng.normal(0, 1.0, L[f].shape)
+                M = self.canonical_warp(est)
+                canon = self._smooth(cv2.warpAffine(gray, M, self.canvas_size_,
+                                                    flags=cv2.INTER_LINEAR,
+                                                    borderMode=cv2.BORDER_REPLICATE
+                                                    ).astype(np.float32))
+                cgt = apply_affine(M, L[f])
+                for e in range(2):
+                    ca = cgt[idx[e, 0]] + rng.normal(0, jitter_px, 2)
+                    cb = cgt[idx[e, 1]] + rng.normal(0, jitter_px, 2)
+                    c, _, ey, width = _lid_frame(ca, cb)
+                    feats[e].append(lid_pose_features(
+                        lid_features(canon, ca, cb), None if E is None else E[f, 0],
+                        None if E is None else E[f, 1], n_w))
+                    targ[e].append([(cgt[k] - c) @ ey / width for k in idx[e, 2:]])
+        def ridge(X, y):
+            A = X.T @ X + LID_RIDGE * np.diag(np.r_[np.ones(X.shape[1] - 1), 0.0])
+            return np.linalg.solve(A, X.T @ y)
+
+        W = np.zeros((2, n_w, 2))
+        frame_of = np.repeat(np.arange(len(L)), n_jitter)
+        for e in range(2):
+            X = np.array(feats[e])
+            y = np.array(targ[e])
+            W[e] = ridge(X, y)
+            # undo the ridge's shrinkage towards the mean lid (a closing lid read as half
+            # open): a per-output gain a, b with y ~ a * pred + b, fitted on 2-fold held-out
+            # predictions (frames split even/odd)
+            pred = np.empty_like(y)
+            for k in range(2):
+                te = frame_of % 2 == k
+                pred[te] = X[te] @ ridge(X[~te], y[~te])
+            for j in range(y.shape[1]):
+                a, b = np.polyfit(pred[:, j], y[:, j], 1)
+                W[e][:, j] *= a
+                W[e][-1, j] += b
+        self.lid_weights_ = W
 
     def _calibrate(self, images, L, yaw, vis, rng, n_frames: int = 16) -> None:
         """Loss-of-track threshold on the median peak-to-sidelobe ratio: halfway between
@@ -362,7 +573,7 @@ class LandmarkDetectors:
             Current yaw estimate (selects the view).
         pitch_deg : float, optional
             Current pitch estimate: with ``yaw_deg``, selects the pose-bias correction (if
-            the detectors have one, see :func:`fit_pose_bias`); None: no correction.
+            the detectors have one, see :meth:`fit`); None: no correction.
         prior_sigma : float, optional
             Gaussian preference (canonical px) for positions near the prediction.
         weights : (n,) float, optional
@@ -404,35 +615,36 @@ class LandmarkDetectors:
                 resp_all[i] = 1.0 / (1.0 + np.exp(-raw.reshape(2 * rad + 1, 2 * rad + 1)))
         out, conf, psr = _peaks(resp_all, prior)
         out = cpred + out
-        bias = getattr(self, "pose_bias_", None)
-        if bias is not None and pitch_deg is not None:
-            out = out - bias @ pose_features(yaw_deg, pitch_deg)
+        if self.pose_bias_ is not None and pitch_deg is not None:
+            out = out - self.pose_bias_ @ pose_features(yaw_deg, pitch_deg)
         return Detections(points=apply_affine(Minv, out), confidence=conf, canonical_scale=scale,
                           psr=psr, canonical=canon, warp=M)
 
     # ------------------------------------------------------------------ persistence
+    def _params(self) -> dict:
+        return {"method": self.method, "patch_size": self.patch_size,
+                "train_radius": self.train_radius, "sigma": self.sigma, "ridge": self.ridge,
+                "n_views": self.n_views, "view_yaw": self.view_yaw,
+                "weak_count": self.weak_count, "ref_rms": self.ref_rms, "blur": self.blur,
+                "seed": self.seed}
+
     def save(self, path: str | os.PathLike) -> None:
-        """Write the detectors as NPZ (``allow_pickle=False`` readable), atomically."""
+        """Write the detectors file (version 2, module docstring) atomically."""
         self._check_fitted()
+        meta = {"format": FORMAT, "version": VERSION, "params": self._params(),
+                "psr_threshold": float(self.psr_threshold_)}
         arrays = dict(
-            format=np.array(FORMAT), version=np.array(VERSION), method=np.array(self.method),
-            params=np.array([self.patch_size, self.train_radius, self.n_views, self.weak_count,
-                             self.seed]),
-            fparams=np.array([self.sigma, self.ridge, self.view_yaw,
-                              np.nan if self.ref_rms is None else self.ref_rms, self.blur]),
+            meta_json=np.frombuffer(json.dumps(meta, allow_nan=False).encode("utf-8"),
+                                    dtype=np.uint8),
             ref_shape=self.ref_shape_, canvas_size=np.array(self.canvas_size_),
             weights=self.weights_, bias=self.bias_, gain=self.gain_, trained=self.trained_,
-            psr_threshold=np.array(getattr(self, "psr_threshold_", np.nan)),
-            reliability=np.asarray(getattr(self, "reliability_", np.ones(len(self.ref_shape_)))),
+            reliability=np.asarray(self.reliability_),
         )
-        if getattr(self, "neutral_shape_", None) is not None:
-            arrays["neutral_shape"] = self.neutral_shape_
-        if getattr(self, "lid_weights_", None) is not None:
-            arrays["lid_weights"] = np.asarray(self.lid_weights_, float)
-        if getattr(self, "pose_bias_", None) is not None:
-            arrays["pose_bias"] = np.asarray(self.pose_bias_, float)
-        if getattr(self, "landmark_sigma_", None) is not None:
-            arrays["landmark_sigma"] = np.asarray(self.landmark_sigma_, float)
+        for name, value in (("neutral_shape", self.neutral_shape_),
+                            ("lid_weights", self.lid_weights_), ("pose_bias", self.pose_bias_),
+                            ("landmark_sigma", self.landmark_sigma_)):
+            if value is not None:
+                arrays[name] = np.asarray(value, float)
         if self.method == "boost":
             texts = []
             with tempfile.TemporaryDirectory() as tmp:
@@ -447,69 +659,145 @@ class LandmarkDetectors:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> LandmarkDetectors:
-        """Read detectors written by :meth:`save` (no pickles are ever loaded)."""
+        """Read a detectors file of version 2 or 1 (no pickles are ever loaded); raises
+        :class:`FileFormatError` with the reason for a missing, foreign or malformed file."""
         path = Path(path)
         if not path.is_file():
             raise FileFormatError(f"detectors file not found: {path}")
         try:
             with np.load(path, allow_pickle=False) as z:
                 d = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
             raise FileFormatError(f"{path}: not a readable NPZ file ({exc})") from None
-        if str(d.get("format", "")) != FORMAT or int(d.get("version", -1)) != VERSION:
-            raise FileFormatError(f"{path}: not a facemanifold detectors file (version {VERSION})")
+        if not isinstance(d, dict):
+            raise FileFormatError(f"{path}: not an NPZ archive of arrays")
+        if "meta_json" in d:
+            params, psr_threshold = _read_meta_v2(d, path)
+        elif "format" in d:
+            params, psr_threshold = _read_params_v1(d, path)
+        else:
+            raise FileFormatError(f"{path}: not a facemanifold detectors file (no 'meta_json')")
         try:
-            ps, tr, nv, wc, seed = (int(x) for x in d["params"])
-            sigma, ridge, vy, rr, blur = (float(x) for x in d["fparams"])
-            det = cls(method=str(d["method"]), patch_size=ps, train_radius=tr, sigma=sigma,
-                      ridge=ridge, n_views=nv, view_yaw=vy, weak_count=wc, seed=seed,
-                      ref_rms=None if np.isnan(rr) else rr, blur=blur)
+            det = cls(**params)
             det._check_params()
-            det.ref_shape_ = np.asarray(d["ref_shape"], float)
-            det.canvas_size_ = tuple(int(x) for x in d["canvas_size"])
-            det.weights_ = np.asarray(d["weights"], np.float32)
-            det.bias_, det.gain_ = d["bias"], d["gain"]
-            det.trained_ = d["trained"]
-            det.neutral_shape_ = d.get("neutral_shape")
-            # eyelid regressor: absent in older files (the tracker then uses the detectors)
-            det.lid_weights_ = (np.asarray(d["lid_weights"], float) if "lid_weights" in d
-                                else None)
-            if det.lid_weights_ is not None and det.lid_weights_.shape not in (
-                    (2, LID_FEATURES + 1, 2), (2, LID_FEATURES * len(LID_POSE_TERMS) + 1, 2)):
-                raise FileFormatError(f"{path}: lid regressor has shape {det.lid_weights_.shape}")
-            # pose-bias correction: absent in older files (no correction)
-            det.pose_bias_ = np.asarray(d["pose_bias"], float) if "pose_bias" in d else None
-            if det.pose_bias_ is not None and (
-                    det.pose_bias_.shape != (len(det.ref_shape_), 2, N_POSE_FEATURES)
-                    or not np.all(np.isfinite(det.pose_bias_))):
-                raise FileFormatError(f"{path}: pose bias has shape {det.pose_bias_.shape} "
-                                      "or non-finite values")
-            det.landmark_sigma_ = (np.asarray(d["landmark_sigma"], float)
-                                   if "landmark_sigma" in d else None)
-            if det.landmark_sigma_ is not None and (
-                    det.landmark_sigma_.shape != (len(det.ref_shape_),)
-                    or not np.all(det.landmark_sigma_ > 0)):
-                raise FileFormatError(f"{path}: landmark_sigma must be {len(det.ref_shape_)} "
-                                      "positive values")
-            thr = float(d["psr_threshold"]) if "psr_threshold" in d else float("nan")
-            if np.isfinite(thr):
-                det.psr_threshold_ = thr
-            det.reliability_ = (np.asarray(d["reliability"], float) if "reliability" in d
-                                else np.ones(len(det.ref_shape_)))
-            n = len(det.ref_shape_)
-            if det.weights_.shape != (nv, n, ps, ps):
-                raise FileFormatError(f"{path}: detector weights have shape {det.weights_.shape}")
-            det.boost_ = [[None] * n for _ in range(nv)]
-            if det.method == "boost":
-                texts = list(d["boost_yaml"])
+        except (TypeError, InputError) as exc:
+            raise FileFormatError(f"{path}: bad detector parameters ({exc})") from None
+        det.psr_threshold_ = psr_threshold
+        det._set_arrays(d, path)
+        return det
+
+    def _set_arrays(self, d: dict, path: Path) -> None:
+        """The fitted state from the file's arrays (both versions), validated."""
+        def bad(msg: str) -> FileFormatError:
+            return FileFormatError(f"{path}: {msg}")
+
+        def get(name: str, shape: tuple, kind: str = "fiu", optional: bool = False):
+            if name not in d:
+                if optional:
+                    return None
+                raise bad(f"array {name!r} is missing")
+            a = d[name]
+            if a.dtype.kind not in kind:
+                raise bad(f"array {name!r} has dtype {a.dtype}")
+            if a.ndim != len(shape) or any(s is not None and s != k for s, k in zip(shape, a.shape)):
+                raise bad(f"array {name!r} has shape {a.shape}, expected {shape}")
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                raise bad(f"array {name!r} contains NaN or inf")
+            return a
+
+        self.ref_shape_ = np.asarray(get("ref_shape", (None, 2)), float)
+        n, nv, ps = len(self.ref_shape_), self.n_views, self.patch_size
+        canvas = get("canvas_size", (2,), "iu")
+        if np.any(canvas <= 0):
+            raise bad(f"canvas_size {canvas.tolist()} is not positive")
+        self.canvas_size_ = tuple(int(x) for x in canvas)
+        self.weights_ = np.asarray(get("weights", (nv, n, ps, ps)), np.float32)
+        self.bias_ = get("bias", (nv, n))
+        self.gain_ = get("gain", (nv, n))
+        self.trained_ = get("trained", (nv, n), "b")
+        rel = get("reliability", (n,), optional=True)
+        self.reliability_ = np.ones(n) if rel is None else np.asarray(rel, float)
+        S0 = get("neutral_shape", (n, 3), optional=True)
+        self.neutral_shape_ = None if S0 is None else np.asarray(S0, float)
+        # eyelid regressor: absent when not learnt (the tracker then uses the detectors)
+        self.lid_weights_ = get("lid_weights", (2, None, 2), optional=True)
+        if self.lid_weights_ is not None:
+            self.lid_weights_ = np.asarray(self.lid_weights_, float)
+            if self.lid_weights_.shape[1] not in (LID_FEATURES + 1,
+                                                  LID_FEATURES * len(LID_POSE_TERMS) + 1):
+                raise bad(f"lid regressor has shape {self.lid_weights_.shape}")
+        # pose-bias correction and landmark sigma: absent when not learnt (no correction)
+        pose_bias = d.get("pose_bias")
+        if pose_bias is not None and (pose_bias.shape != (n, 2, N_POSE_FEATURES)
+                                      or pose_bias.dtype.kind not in "fiu"
+                                      or not np.all(np.isfinite(pose_bias))):
+            raise bad(f"pose bias has shape {pose_bias.shape} or non-finite values")
+        self.pose_bias_ = None if pose_bias is None else np.asarray(pose_bias, float)
+        sigma = d.get("landmark_sigma")
+        if sigma is not None and (sigma.shape != (n,) or sigma.dtype.kind not in "fiu"
+                                  or not np.all(sigma > 0)):
+            raise bad(f"landmark_sigma must be {n} positive values")
+        self.landmark_sigma_ = None if sigma is None else np.asarray(sigma, float)
+        self.boost_ = [[None] * n for _ in range(nv)]
+        if self.method == "boost":
+            texts = list(get("boost_yaml", (nv * n,), "U"))
+            try:
                 with tempfile.TemporaryDirectory() as tmp:
                     for k, text in enumerate(texts):
                         f = Path(tmp) / f"b{k}.yml"
                         f.write_text(str(text))
-                        det.boost_[k // n][k % n] = cv2.ml.Boost_load(str(f))
-        except (KeyError, ValueError, TypeError, cv2.error) as exc:
-            raise FileFormatError(f"{path}: malformed detectors file ({exc})") from None
-        return det
+                        self.boost_[k // n][k % n] = cv2.ml.Boost_load(str(f))
+            except cv2.error as exc:
+                raise bad(f"a boosted detector does not load ({exc})") from None
+
+
+def _read_meta_v2(d: dict, path: Path) -> tuple[dict, float]:
+    """(constructor parameters, PSR threshold) from a version-2 ``meta_json``."""
+    raw = d["meta_json"]
+    if raw.dtype != np.uint8 or raw.ndim != 1:
+        raise FileFormatError(f"{path}: 'meta_json' is not a uint8 byte array")
+    try:
+        meta = json.loads(raw.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FileFormatError(f"{path}: metadata is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise FileFormatError(f"{path}: not a facemanifold detectors file (format "
+                              f"{meta.get('format') if isinstance(meta, dict) else None!r})")
+    if meta.get("version") != VERSION:
+        raise FileFormatError(f"{path}: detectors file version {meta.get('version')!r}; this "
+                              f"facemanifold reads {VERSION} and 1")
+    params = meta.get("params")
+    known = set(LandmarkDetectors()._params())
+    if not isinstance(params, dict) or set(params) != known:
+        raise FileFormatError(f"{path}: metadata 'params' must name exactly {sorted(known)}")
+    thr = meta.get("psr_threshold")
+    if not isinstance(thr, (int, float)) or not np.isfinite(thr):
+        raise FileFormatError(f"{path}: metadata 'psr_threshold' must be a number")
+    return params, float(thr)
+
+
+def _read_params_v1(d: dict, path: Path) -> tuple[dict, float]:
+    """(constructor parameters, PSR threshold) from a version-1 file: scalar ``format`` and
+    ``version``, positional ``params`` (patch_size, train_radius, n_views, weak_count,
+    seed) and ``fparams`` (sigma, ridge, view_yaw, ref_rms or NaN, blur)."""
+    try:
+        fmt, version = str(d["format"]), int(d["version"])
+    except (KeyError, TypeError, ValueError):
+        fmt, version = None, None
+    if fmt != FORMAT or version != 1:
+        raise FileFormatError(f"{path}: not a facemanifold detectors file (format {fmt!r}, "
+                              f"version {version!r})")
+    try:
+        ps, tr, nv, wc, seed = (int(x) for x in d["params"])
+        sigma, ridge, vy, rr, blur = (float(x) for x in d["fparams"])
+        method = str(d["method"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise FileFormatError(f"{path}: malformed version-1 parameters ({exc})") from None
+    thr = float(d["psr_threshold"]) if "psr_threshold" in d else float("nan")
+    params = dict(method=method, patch_size=ps, train_radius=tr, sigma=sigma, ridge=ridge,
+                  n_views=nv, view_yaw=vy, weak_count=wc, seed=seed,
+                  ref_rms=None if np.isnan(rr) else rr, blur=blur)
+    return params, thr if np.isfinite(thr) else DEFAULT_PSR_THRESHOLD
 
 
 def _peaks(resp: np.ndarray, prior: np.ndarray | None):
@@ -565,75 +853,6 @@ def pose_features(yaw_deg: float, pitch_deg: float) -> np.ndarray:
     y, p = float(yaw_deg) / 30.0, float(pitch_deg) / 15.0
     return np.array([1.0, y, p, y * y, p * p, y * p])
 
-
-def fit_pose_bias(det: LandmarkDetectors, images, landmarks_2d: np.ndarray,
-                  euler_deg: np.ndarray, visible: np.ndarray | None = None, *,
-                  search_radius: int | None = None, prior_sigma: float | None = None,
-                  start_px: float = 1.0, n_jitter: int = 2, seed: int = 0) -> LandmarkDetectors:
-    """Learn each detector's systematic offset as a function of head pose.
-
-    Runs :meth:`LandmarkDetectors.detect` on training frames from the true landmarks
-    plus ``start_px`` Gaussian noise (image px, like the tracker's prediction), with the
-    tracker's ``search_radius`` and ``prior_sigma``, and fits, per landmark and axis, the
-    offset (canonical px) from the true position by ridge regression on
-    :func:`pose_features`. Sets ``det.pose_bias_`` (n, 2, 6) and ``det.landmark_sigma_``
-    (n,), the RMS residual (canonical px) after the correction: the tracker weights eq. 10
-    by its inverse square (a nose tip, whose appearance changes most with pose, counts
-    less than an eye corner).
-
-    Parameters
-    ----------
-    images : sequence of (h, w[, 3]) uint8
-    landmarks_2d : (F, n, 2)
-    euler_deg : (F, 3) ground-truth [yaw, pitch, roll] of each frame
-    visible : (F, n) bool, optional
-    """
-    det._check_fitted()
-    L = np.asarray(landmarks_2d, float)
-    E = np.asarray(euler_deg, float)
-    F, n, _ = L.shape
-    if E.shape != (F, 3):
-        raise InputError(f"euler_deg must be ({F}, 3), got {E.shape}")
-    vis = np.ones((F, n), bool) if visible is None else np.asarray(visible, bool)
-    rng = np.random.default_rng(seed)
-    phi, off, ok = [], [], []
-    saved = getattr(det, "pose_bias_", None)
-    det.pose_bias_ = None
-    try:
-        for f in range(F):
-            gray = to_gray(images[f])
-            A = det.canonical_warp(L[f], vis[f] + 1e-3)[:, :2]  # image -> canonical px
-            feat = pose_features(E[f, 0], E[f, 1])
-            for _ in range(n_jitter):
-                r = det.detect(gray, L[f] + rng.normal(0, start_px, L[f].shape),
-                               search_radius=search_radius, yaw_deg=E[f, 0],
-                               prior_sigma=prior_sigma, weights=vis[f] + 1e-3)
-                phi.append(feat)
-                off.append((r.points - L[f]) @ A.T)
-                ok.append(vis[f])
-    finally:
-        det.pose_bias_ = saved
-    Phi, off, ok = np.array(phi), np.array(off), np.array(ok)
-    coef = np.zeros((n, 2, N_POSE_FEATURES))
-    sigma = np.full(n, np.nan)
-    for i in range(n):
-        m = ok[:, i]
-        if m.sum() < 4 * N_POSE_FEATURES:
-            continue
-        X = Phi[m]
-        # robust to the odd failed detection: drop offsets beyond 3 canonical px
-        y = off[m, i]
-        good = np.all(np.abs(y) < 3.0, axis=1)
-        X, y = X[good], y[good]
-        if len(X) < 4 * N_POSE_FEATURES:
-            continue
-        A = X.T @ X + POSE_BIAS_RIDGE * len(X) * np.diag(np.r_[0.0, np.ones(N_POSE_FEATURES - 1)])
-        coef[i] = np.linalg.solve(A, X.T @ y).T
-        sigma[i] = np.sqrt(np.mean(np.sum((y - X @ coef[i].T) ** 2, axis=1)))
-    sigma[~np.isfinite(sigma)] = np.nanmax(sigma) if np.isfinite(sigma).any() else 1.0
-    det.pose_bias_ = coef
-    det.landmark_sigma_ = np.maximum(sigma, 0.05)
-    return det
 
 
 # ---------------------------------------------------------------------- eyelid regressor
@@ -700,69 +919,6 @@ def _lid_frame(ca, cb):
     return c, ex, ey, width
 
 
-def fit_lids(det: LandmarkDetectors, images, landmarks_2d: np.ndarray, *, n_jitter: int = 8,
-             jitter_px: float = 0.5, seed: int = 0,
-             euler_deg: np.ndarray | None = None) -> LandmarkDetectors:
-    """Fit the per-eye upper-lid regressor (ridge on the normalised eye patch).
-
-    Target: each upper-lid landmark's offset from the corners' midpoint along the eye's
-    vertical axis, in eye widths. The warp and the corners are jittered (``jitter_px``
-    canonical px), like the tracker's estimate; the upper lids in the jittered estimate
-    are left at random open/closed positions so the warp does not leak the answer. With
-    ``euler_deg`` (F, 3) the weights are modulated by the head's yaw and pitch
-    (:func:`lid_pose_features`); :func:`predict_lids` then needs the current pose.
-    """
-    det._check_fitted()
-    L = np.asarray(landmarks_2d, float)
-    rng = np.random.default_rng(seed)
-    idx = _lid_indices()
-    n_w = LID_FEATURES + 1 if euler_deg is None else LID_FEATURES * len(LID_POSE_TERMS) + 1
-    E = None if euler_deg is None else np.asarray(euler_deg, float)
-    if E is not None and E.shape != (len(L), 3):
-        raise InputError(f"euler_deg must be ({len(L)}, 3), got {E.shape}")
-    feats: list[list[np.ndarray]] = [[], []]
-    targ: list[list[np.ndarray]] = [[], []]
-    for f in range(len(L)):
-        gray = to_gray(images[f])
-        for _ in range(n_jitter):
-            est = L[f] + rng.normal(0, 1.0, L[f].shape)
-            M = det.canonical_warp(est)
-            canon = det._smooth(cv2.warpAffine(gray, M, det.canvas_size_, flags=cv2.INTER_LINEAR,
-                                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
-            cgt = apply_affine(M, L[f])
-            for e in range(2):
-                ca = cgt[idx[e, 0]] + rng.normal(0, jitter_px, 2)
-                cb = cgt[idx[e, 1]] + rng.normal(0, jitter_px, 2)
-                c, _, ey, width = _lid_frame(ca, cb)
-                feats[e].append(lid_pose_features(
-                    lid_features(canon, ca, cb), None if E is None else E[f, 0],
-                    None if E is None else E[f, 1], n_w))
-                targ[e].append([(cgt[k] - c) @ ey / width for k in idx[e, 2:]])
-    def ridge(X, y):
-        A = X.T @ X + LID_RIDGE * np.diag(np.r_[np.ones(X.shape[1] - 1), 0.0])
-        return np.linalg.solve(A, X.T @ y)
-
-    W = np.zeros((2, n_w, 2))
-    frame_of = np.repeat(np.arange(len(L)), n_jitter)
-    for e in range(2):
-        X = np.array(feats[e])
-        y = np.array(targ[e])
-        W[e] = ridge(X, y)
-        # undo the ridge's shrinkage towards the mean lid (a closing lid read as half
-        # open): a per-output gain a, b with y ~ a * pred + b, fitted on 2-fold held-out
-        # predictions (frames split even/odd)
-        pred = np.empty_like(y)
-        for k in range(2):
-            te = frame_of % 2 == k
-            pred[te] = X[te] @ ridge(X[~te], y[~te])
-        for j in range(y.shape[1]):
-            a, b = np.polyfit(pred[:, j], y[:, j], 1)
-            W[e][:, j] *= a
-            W[e][-1, j] += b
-    det.lid_weights_ = W
-    return det
-
-
 def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarray,
                  points: np.ndarray, weights: np.ndarray | None = None, *,
                  yaw_deg: float | None = None, pitch_deg: float | None = None,
@@ -775,7 +931,8 @@ def predict_lids(det: LandmarkDetectors, image: np.ndarray, predicted: np.ndarra
     detections); each upper lid keeps its detected position along the eye axis and gets the
     regressed offset across it.
     """
-    W = getattr(det, "lid_weights_", None)
+    det._check_fitted()
+    W = det.lid_weights_
     if W is None:
         return points
     if canonical is not None:  # (canonical image, warp) of a detect() on the same estimate

@@ -27,16 +27,11 @@ from facemanifold import __version__
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.io.atomic import atomic_temp_path, write_json, write_text
 from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
+from facemanifold.manifold.prior import NoPrior, SubspacePrior
 from facemanifold.tracking.backproject import FaceSurface, load_face_mesh
-from facemanifold.tracking.detectors import LandmarkDetectors, fit_lids, fit_pose_bias
+from facemanifold.tracking.detectors import LandmarkDetectors
 from facemanifold.tracking.optical_flow import to_gray
-from facemanifold.tracking.tracker import (
-    FrameResult,
-    NoPrior,
-    SubspacePrior,
-    Tracker,
-    TrackerConfig,
-)
+from facemanifold.tracking.tracker import FrameResult, Tracker, TrackerConfig
 
 CAMERA_FORMAT = "facemanifold.camera"
 
@@ -357,13 +352,7 @@ def train_detectors_from_renders(render_dirs, out: str | os.PathLike, *, method:
     det = LandmarkDetectors(method=method, n_views=n_views, patch_size=patch_size,
                             train_radius=train_radius)
     t0 = time.perf_counter()
-    det.fit(frames, L, euler[:, 0], vis)
-    fit_lids(det, frames, L, euler_deg=euler)  # the per-eye upper-lid regressor (blinks)
-    cfg = TrackerConfig()
-    fit_pose_bias(det, frames, L, euler, vis,
-                  search_radius=cfg.detector_search_radius(det.train_radius),
-                  prior_sigma=cfg.prior_sigma)
-    det.neutral_shape_ = S0
+    det.fit(frames, L, euler, vis, neutral_shape=S0)
     det.save(out)
     return {"frames": len(frames), "stride": stride, "seconds": time.perf_counter() - t0,
             "out": str(out), "method": method, "n_views": n_views}
