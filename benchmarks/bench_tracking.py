@@ -166,12 +166,14 @@ def run_synthetic() -> list[dict]:
     from facemanifold.tracking.backproject import FaceSurface
     from facemanifold.tracking.detectors import LandmarkDetectors
     from facemanifold.tracking.synthetic import make_sequence
-    from facemanifold.tracking.tracker import Inference, NoPrior, Tracker
+    from facemanifold.manifold.prior import Inference, NoPrior
+    from facemanifold.tracking.tracker import Tracker
 
     size, focal = (640, 480), 840.0
     train = make_sequence(30, size=size, focal=focal, seed=0, yaw_amp=25)
     test = make_sequence(60, size=size, focal=focal, seed=0, yaw_amp=20, phase=1.3)
-    det = LandmarkDetectors().fit(train.frames, train.landmarks_2d, train.euler_deg[:, 0])
+    det = LandmarkDetectors().fit(train.frames, train.landmarks_2d, train.euler_deg,
+                                  eyelids=False, pose_bias=False)
     surf = FaceSurface(train.face.mesh(), train.face.neutral_shape)
 
     class LinearPrior:
@@ -182,7 +184,7 @@ def run_synthetic() -> list[dict]:
             _, s, Vt = np.linalg.svd(B, full_matrices=False)
             self.V = Vt[s > 1e-6]
 
-        def infer(self, X):
+        def infer(self, X, *, noise_mm=None):
             z = np.zeros(8)
             return Inference(self.V.T @ (self.V @ X), z, z, z)
 

@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prior", choices=("tv", "spca", "none"), default="tv",
                    help="shape prior: the model's Tensor Voting manifolds (default), shrinkage "
                         "PCA (eq. 13, 90%% energy) fitted to the model's training samples, or "
-                        "none (the comparison of issue 5)")
+                        "none")
     p.add_argument("--detectors", type=Path, default=None,
                    help="landmark detectors (.npz from `facemanifold train-detectors`; default: "
                         "detectors.npz next to the model)")

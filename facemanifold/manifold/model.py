@@ -400,95 +400,142 @@ class ExpressionModel:
 
     @classmethod
     def _from_arrays(cls, arrays: dict, path: Path, *, engine=None) -> ExpressionModel:
-        def bad(msg: str) -> FileFormatError:
-            return FileFormatError(f"{path}: {msg}")
-
+        """A validated model from the file's arrays: the metadata, S0, then each
+        expression's manifold and mixture, then the stacked tables."""
         if not isinstance(arrays, dict) or not all(isinstance(v, np.ndarray) for v in arrays.values()):
-            raise bad("not an NPZ archive of arrays")
-
-        if "meta_json" not in arrays:
-            raise bad("no 'meta_json' entry: not a facemanifold model file")
-        raw = arrays["meta_json"]
-        if raw.dtype != np.uint8 or raw.ndim != 1:
-            raise bad("'meta_json' is not a uint8 byte array")
-        try:
-            meta = json.loads(raw.tobytes().decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise bad(f"metadata is not valid JSON ({exc})") from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise bad(f"not a facemanifold expression model (format {meta.get('format')!r})"
-                      if isinstance(meta, dict) else "metadata is not a JSON object")
-        if meta.get("version") != VERSION:
-            raise bad(f"model file version {meta.get('version')!r}; this facemanifold reads {VERSION}")
-        if list(meta.get("expressions", [])) != list(EXPRESSIONS):
-            raise bad(f"expression ids {meta.get('expressions')!r} differ from {list(EXPRESSIONS)}")
-        if list(meta.get("landmark_names", [])) != list(LANDMARK_NAMES):
-            raise bad("landmark names differ from this facemanifold's 42-landmark model")
-        try:
-            params = dict(meta["params"])
-            mani_meta = {e: dict(meta["manifolds"][e]) for e in EXPRESSIONS}
-            proj = FrontalProjection(**meta["projection"])
-            provenance = dict(meta.get("provenance", {}))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise bad(f"metadata missing or malformed field ({exc})") from None
-
-        def get(name: str, shape: tuple, integer: bool = False) -> np.ndarray:
-            if name not in arrays:
-                raise bad(f"array {name!r} is missing")
-            a = arrays[name]
-            if a.dtype.kind not in ("iu" if integer else "fiu"):
-                raise bad(f"array {name!r} has dtype {a.dtype}, expected numeric")
-            if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-                raise bad(f"array {name!r} has shape {a.shape}, expected {shape}")
-            a = a.astype(np.int64 if integer else np.float64)
-            if not np.all(np.isfinite(a)):
-                raise bad(f"array {name!r} contains NaN or inf")
-            return a
-
-        model = cls(engine=engine, **{k: v for k, v in params.items()
-                                      if k in ("sigma", "n_components", "fit_noise_mm",
-                                               "n_perturb", "var_floor_mm2", "noise_mm",
-                                               "n_curve", "seed", "tv_kwargs")})
+            raise _bad(path, "not an NPZ archive of arrays")
+        meta = _read_meta(arrays, path)
+        get = _ArrayReader(arrays, path)
+        model = cls(engine=engine, **{k: v for k, v in meta.params.items() if k in _PARAMS})
         model.S0_ = get("neutral_shape", (N_LANDMARKS, 3))
-        model.projection_ = proj
-        model.provenance_ = provenance
+        model.projection_ = meta.projection
+        model.provenance_ = meta.provenance
         model.manifolds_, model.mixtures_ = {}, {}
-        D = SHAPE_DIM
         for e in EXPRESSIONS:
-            n = int(mani_meta[e].get("n_samples", -1))
-            samples = get(f"{e}__samples", (n, D))
-            m = ExpressionManifold(sigma=model.sigma, engine=engine, n_curve=model.n_curve,
-                                   tv_kwargs=model.tv_kwargs)
-            m.samples_ = samples
-            m.dimensions_ = get(f"{e}__dimensions", (n,), integer=True)
-            m.tangents_ = get(f"{e}__tangents", (n, D))
-            m.L_ = get(f"{e}__L", (n,))
-            m.parent_ = get(f"{e}__parent", (n,), integer=True)
-            cL = get(f"synthesis_L_{e}", (None,))
-            K = len(cL)
-            if K < 2 or not np.all(np.diff(cL) > 0):
-                raise bad(f"table synthesis_L_{e} is not strictly increasing")
-            m.curve_ = Curve(cL, get(f"synthesis_table_{e}", (K, D)), get(f"synthesis_H_{e}", (K, D)))
-            try:
-                m.sigma_ = float(mani_meta[e]["sigma"])
-                m.L_max_ = float(mani_meta[e]["L_max"])
-            except (KeyError, TypeError, ValueError) as exc:
-                raise bad(f"metadata of {e!r} malformed ({exc})") from None
-            if not (np.isfinite(m.sigma_) and m.sigma_ > 0 and np.isfinite(m.L_max_) and m.L_max_ > 0):
-                raise bad(f"metadata of {e!r}: sigma and L_max must be positive")
-            if not np.isclose(float(get(f"L_max_{e}", ())), m.L_max_, rtol=1e-9, atol=0.0):
-                raise bad(f"L_max_{e} disagrees with the metadata (tampered file?)")
-            mix = ManifoldMixture(n_components=model.n_components, var_floor=model.var_floor_mm2)
-            mix.weights_ = get(f"{e}__mix_weights", (None,))
-            M = len(mix.weights_)
-            mix.mu_ = get(f"{e}__mix_mu", (M,))
-            mix.sd_ = get(f"{e}__mix_sd", (M,))
-            mix.var_ = get(f"{e}__mix_var", (M, D))
-            if M < 1 or np.any(mix.weights_ <= 0) or np.any(mix.sd_ <= 0) or np.any(mix.var_ <= 0):
-                raise bad(f"mixture of {e!r} has non-positive weights or variances")
-            model.manifolds_[e], model.mixtures_[e] = m, mix
+            model.manifolds_[e] = _read_manifold(get, e, meta.manifolds[e], model, engine)
+            model.mixtures_[e] = _read_mixture(get, e, model)
         try:
             model._stack()
         except InputError as exc:
-            raise bad(str(exc)) from None
+            raise _bad(path, str(exc)) from None
         return model
+
+
+#: the constructor parameters a model file's ``params`` may set
+_PARAMS = ("sigma", "n_components", "fit_noise_mm", "n_perturb", "var_floor_mm2", "noise_mm",
+           "n_curve", "seed", "tv_kwargs")
+
+
+def _bad(path: Path, msg: str) -> FileFormatError:
+    return FileFormatError(f"{path}: {msg}")
+
+
+class _Meta(NamedTuple):
+    """The checked metadata of a model file: constructor ``params``, per-expression
+    ``manifolds`` entries (sigma, L_max, n_samples), the frontal ``projection`` and the
+    ``provenance``."""
+
+    params: dict
+    manifolds: dict
+    projection: FrontalProjection
+    provenance: dict
+
+
+def _read_meta(arrays: dict, path: Path) -> _Meta:
+    """Decode and check ``meta_json``: format, version, expression ids, landmark names."""
+    if "meta_json" not in arrays:
+        raise _bad(path, "no 'meta_json' entry: not a facemanifold model file")
+    raw = arrays["meta_json"]
+    if raw.dtype != np.uint8 or raw.ndim != 1:
+        raise _bad(path, "'meta_json' is not a uint8 byte array")
+    try:
+        meta = json.loads(raw.tobytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _bad(path, f"metadata is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise _bad(path, f"not a facemanifold expression model (format {meta.get('format')!r})"
+                   if isinstance(meta, dict) else "metadata is not a JSON object")
+    if meta.get("version") != VERSION:
+        raise _bad(path, f"model file version {meta.get('version')!r}; this facemanifold reads "
+                   f"{VERSION}")
+    if list(meta.get("expressions", [])) != list(EXPRESSIONS):
+        raise _bad(path, f"expression ids {meta.get('expressions')!r} differ from "
+                   f"{list(EXPRESSIONS)}")
+    if list(meta.get("landmark_names", [])) != list(LANDMARK_NAMES):
+        raise _bad(path, "landmark names differ from this facemanifold's 42-landmark model")
+    try:
+        return _Meta(params=dict(meta["params"]),
+                     manifolds={e: dict(meta["manifolds"][e]) for e in EXPRESSIONS},
+                     projection=FrontalProjection(**meta["projection"]),
+                     provenance=dict(meta.get("provenance", {})))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise _bad(path, f"metadata missing or malformed field ({exc})") from None
+
+
+class _ArrayReader:
+    """``get(name, shape, integer=False)``: the named array as float64 (int64), checked to
+    exist, to be numeric, to have ``shape`` (None: any length) and to be finite."""
+
+    def __init__(self, arrays: dict, path: Path) -> None:
+        self.arrays = arrays
+        self.path = path
+
+    def __call__(self, name: str, shape: tuple, integer: bool = False) -> np.ndarray:
+        if name not in self.arrays:
+            raise _bad(self.path, f"array {name!r} is missing")
+        a = self.arrays[name]
+        if a.dtype.kind not in ("iu" if integer else "fiu"):
+            raise _bad(self.path, f"array {name!r} has dtype {a.dtype}, expected numeric")
+        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            raise _bad(self.path, f"array {name!r} has shape {a.shape}, expected {shape}")
+        a = a.astype(np.int64 if integer else np.float64)
+        if not np.all(np.isfinite(a)):
+            raise _bad(self.path, f"array {name!r} contains NaN or inf")
+        return a
+
+
+def _read_manifold(get: _ArrayReader, e: str, meta: dict, model: ExpressionModel,
+                   engine) -> ExpressionManifold:
+    """Expression ``e``'s manifold: samples, Tensor Voting results, the Algorithm-1 table
+    (strictly increasing L) and sigma / L_max (positive, L_max as in the metadata)."""
+    def bad(msg: str) -> FileFormatError:
+        return _bad(get.path, msg)
+
+    D = SHAPE_DIM
+    n = int(meta.get("n_samples", -1))
+    samples = get(f"{e}__samples", (n, D))
+    m = ExpressionManifold(sigma=model.sigma, engine=engine, n_curve=model.n_curve,
+                           tv_kwargs=model.tv_kwargs)
+    m.samples_ = samples
+    m.dimensions_ = get(f"{e}__dimensions", (n,), integer=True)
+    m.tangents_ = get(f"{e}__tangents", (n, D))
+    m.L_ = get(f"{e}__L", (n,))
+    m.parent_ = get(f"{e}__parent", (n,), integer=True)
+    cL = get(f"synthesis_L_{e}", (None,))
+    K = len(cL)
+    if K < 2 or not np.all(np.diff(cL) > 0):
+        raise bad(f"table synthesis_L_{e} is not strictly increasing")
+    m.curve_ = Curve(cL, get(f"synthesis_table_{e}", (K, D)), get(f"synthesis_H_{e}", (K, D)))
+    try:
+        m.sigma_ = float(meta["sigma"])
+        m.L_max_ = float(meta["L_max"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise bad(f"metadata of {e!r} malformed ({exc})") from None
+    if not (np.isfinite(m.sigma_) and m.sigma_ > 0 and np.isfinite(m.L_max_) and m.L_max_ > 0):
+        raise bad(f"metadata of {e!r}: sigma and L_max must be positive")
+    if not np.isclose(float(get(f"L_max_{e}", ())), m.L_max_, rtol=1e-9, atol=0.0):
+        raise bad(f"L_max_{e} disagrees with the metadata (tampered file?)")
+    return m
+
+
+def _read_mixture(get: _ArrayReader, e: str, model: ExpressionModel) -> ManifoldMixture:
+    """Expression ``e``'s eq. 8 mixture (positive weights, spreads and variances)."""
+    mix = ManifoldMixture(n_components=model.n_components, var_floor=model.var_floor_mm2)
+    mix.weights_ = get(f"{e}__mix_weights", (None,))
+    M = len(mix.weights_)
+    mix.mu_ = get(f"{e}__mix_mu", (M,))
+    mix.sd_ = get(f"{e}__mix_sd", (M,))
+    mix.var_ = get(f"{e}__mix_var", (M, SHAPE_DIM))
+    if M < 1 or np.any(mix.weights_ <= 0) or np.any(mix.sd_ <= 0) or np.any(mix.var_ <= 0):
+        raise _bad(get.path, f"mixture of {e!r} has non-positive weights or variances")
+    return mix
