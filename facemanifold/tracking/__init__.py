@@ -4,9 +4,9 @@ manifold inference and robust head pose, from video pixels alone.
 Modules: ``optical_flow`` (pyramidal LK + forward-backward check), ``pose`` (eq. 10 by
 robust Levenberg-Marquardt), ``backproject`` (rays onto the posed neutral mesh),
 ``detectors`` (per-landmark linear patch experts or Real AdaBoost), ``initialise``
-(face box + detector-driven pose search), ``tracker`` (the Algorithm 3 loop, ``Prior``
-protocol, ``NoPrior``), ``run`` (files in, files out), ``synthetic`` (a ray-cast textured
-face for tests and benchmarks).
+(face box + detector-driven pose search), ``tracker`` (the Algorithm 3 loop; its prior is
+any ``facemanifold.manifold.prior.Prior``), ``run`` (files in, files out), ``synthetic``
+(a ray-cast textured face for tests and benchmarks).
 
 A session::
 

@@ -12,8 +12,7 @@ are cast on the whole mesh (first hit, as trimesh's ray caster finds it). Both c
 one vectorised Moller-Trumbore in numpy after exact culling by bounding balls (each
 triangle's, and those of fixed-size kd-ordered groups of triangles); the whole-mesh cast
 stops where the ray leaves the ``max_jump`` ball around the reference (a first hit
-beyond it would be rejected anyway). Test video (scenes/test.toml, 6.8k-triangle head
-mesh): 7.3 -> 1.15 ms CPU per 42-landmark call (trimesh fallback before), same points.
+beyond it would be rejected anyway).
 
 References
 ----------
