@@ -7,7 +7,7 @@ same inputs from the environment (``FACEMANIFOLD_BENCH_RENDER``, ``..._MODEL``,
 
 Two kinds of rows:
 
-- ``*_real_tv``, the thing issue 5 asks about: the real tracker (Algorithm 3, default
+- ``*_real_tv``: the real tracker (Algorithm 3, default
   ``TrackerConfig``) with the real Tensor Voting expression model on a rendered test video
   (``DIR/video.mp4``, ``camera.json``, ``face.ply``; e.g. ``facemanifold render
   scenes/test.toml`` + ``train`` + ``train-detectors``, see README). Frames are decoded

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from facemanifold.cli import main
+from facemanifold.errors import InputError
 from facemanifold.geometry import rotation_angle_deg
 from facemanifold.landmarks import EXPRESSIONS
-from facemanifold.manifold.prior import Inference, NoPrior, Prior
+from facemanifold.manifold.prior import Inference, NoPrior, Prior, SubspacePrior
 from facemanifold.tracking.backproject import FaceSurface
 from facemanifold.tracking.detectors import LandmarkDetectors
 from facemanifold.tracking.synthetic import make_sequence, write_render_dir
@@ -287,3 +288,75 @@ def test_load_prior_kinds(tmp_path):
         load_prior(path, "pca")
     with pytest.raises(InputError, match="SPCA"):
         load_prior("none", "spca")
+
+
+class PublicOnlyPrior:
+    """Nothing but the protocol (no private attributes for the tracker to probe), with its
+    own number of expressions: the span of the synthetic expressions, constant scores."""
+
+    __slots__ = ("V", "noise")
+    expressions = ("a", "b", "c")
+
+    def __init__(self, face):
+        B = np.array([(face.shape({e: 1.0}) - face.neutral_shape).ravel() for e in EXPRESSIONS])
+        _, s, Vt = np.linalg.svd(B, full_matrices=False)
+        self.V = Vt[s > 1e-6]
+        self.noise = []
+
+    def infer(self, X_tilde, *, noise_mm=None):
+        self.noise.append(noise_mm)
+        p = np.array([0.2, 0.3, 0.5])
+        return Inference(X_hat=self.V.T @ (self.V @ X_tilde), posterior=p, L=2 * p,
+                         L_scaled=p, activation=np.array([0.1, 0.0, 0.9]))
+
+
+def test_tracker_takes_any_prior_implementing_the_protocol(setup):
+    train, det, surf, test = setup
+    prior = PublicOnlyPrior(train.face)
+    trk = Tracker(det, surf, test.K, prior)
+    assert trk.prior is prior
+    res = trk.track(test.frames[:5])
+    assert all(r.success for r in res)
+    for r in res:  # the prior's own expressions and activations come through
+        np.testing.assert_array_equal(r.posterior, [0.2, 0.3, 0.5])
+        np.testing.assert_array_equal(r.activation, [0.1, 0.0, 0.9])
+    assert prior.noise and all(isinstance(v, float) and v > 0 for v in prior.noise)
+
+    class NotAPrior:
+        expressions = EXPRESSIONS
+
+    with pytest.raises(InputError, match="Prior"):
+        Tracker(det, surf, test.K, NotAPrior())
+
+
+def test_expression_groups_wraps_only_an_expression_model(setup):
+    from _manifold_fixtures import synthetic_model
+
+    from facemanifold.manifold.groups import GroupedPrior
+
+    _, det, surf, test = setup
+    model = synthetic_model()
+    grouped = Tracker(det, surf, test.K, model).prior
+    assert isinstance(grouped, GroupedPrior) and grouped.model is model
+    assert Tracker(det, surf, test.K, model,
+                   config=TrackerConfig(expression_groups=False)).prior is model
+    given = GroupedPrior(model, sweeps=0)
+    assert Tracker(det, surf, test.K, given).prior is given
+    spca = SubspacePrior(model.training_samples())
+    assert Tracker(det, surf, test.K, spca).prior is spca
+
+
+def test_tracks_with_other_settings(setup):
+    """The numeric settings' other branches: no anchor, Huber loss, no detector position
+    prior, a wider search, every iteration run, lids weighted in eq. 10."""
+    train, det, surf, test = setup
+    cfg = TrackerConfig(anchor=0.0, loss="huber", prior_sigma=None, search_scale=2.0,
+                        max_iter=3, converge_px=0.0, lid_pose_weight=1.0, ray_iter=0)
+    res = Tracker(det, surf, test.K, LinearPrior(train.face), config=cfg).track(test.frames[:8])
+    ok, e2, er = _errors(res, test)
+    assert ok.all() and all(r.n_iter == 3 for r in res)
+    assert e2.mean() < 0.8 and er.mean() < 2.0
+    with pytest.raises(InputError, match="max_iter"):
+        Tracker(det, surf, test.K, config=TrackerConfig(max_iter=0))
+    with pytest.raises(InputError, match="noise_mm"):
+        Tracker(det, surf, test.K, config=TrackerConfig(noise_mm="loud"))
