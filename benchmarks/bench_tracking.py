@@ -163,10 +163,10 @@ def run_real(render: str | os.PathLike, model: str | os.PathLike,
 
 def run_synthetic() -> list[dict]:
     from facemanifold.landmarks import EXPRESSIONS
+    from facemanifold.manifold.prior import Inference, NoPrior
     from facemanifold.tracking.backproject import FaceSurface
     from facemanifold.tracking.detectors import LandmarkDetectors
     from facemanifold.tracking.synthetic import make_sequence
-    from facemanifold.manifold.prior import Inference, NoPrior
     from facemanifold.tracking.tracker import Tracker
 
     size, focal = (640, 480), 840.0
