@@ -105,7 +105,9 @@ class TrackerConfig:
     min_scale_px: float = 0.7
     #: LM iterations of eq. 10 (warm-started from the last estimate)
     pose_iter: int = 6
-    #: weight of the neutral-shape anchor added to eq. 10 (0: none); see ``_refine``
+    #: weight of the neutral-shape anchor of eq. 10 (0: none): a copy of the correspondences
+    #: with the neutral shape S0, down-weighted by this, keeps the rigid motion from
+    #: following the deformation
     anchor: float = 0.1
     #: observation noise (mm per coordinate) passed to ``prior.infer(..., noise_mm=)``: a
     #: number, 'auto' (the detectors' calibrated median landmark error, in image pixels,
@@ -258,13 +260,13 @@ class Tracker:
             if est is None:
                 self._tracking = False
                 self._prev_gray = gray
-                return FrameResult(index=index, success=False, confidence=0.0, mode="lost")
+                return self._lost(index, 0.0)
         est = self._refine(gray, est)
         success, confidence, visible = self._judge(est, gray.shape)
         self._prev_gray = gray
         if not success:
             self._tracking = False
-            return FrameResult(index=index, success=False, confidence=confidence, mode="lost")
+            return self._lost(index, confidence)
         self._tracking = True
         self._R, self._t, self._S, self._u = est.R, est.t, est.S, est.u
         self._last_pose = (est.R, est.t)
@@ -398,6 +400,12 @@ class Tracker:
         conf = float(score * np.sum(det.confidence * vis) / max(vis.sum(), 1.0)) ** 0.5
         conf *= min(psr / (2.0 * max(self.psr_ref, 1e-6)), 1.0)
         return success, conf, vis
+
+    def _lost(self, index: int, confidence: float) -> FrameResult:
+        """A lost frame's :class:`FrameResult`: no pose or shape, NaN per expression."""
+        nan = np.full(self.n_expr, np.nan)
+        return FrameResult(index=index, success=False, confidence=confidence, posterior=nan,
+                           L=nan.copy(), L_scaled=nan.copy(), activation=nan.copy(), mode="lost")
 
     def _result(self, index: int, est: _Estimate, confidence: float,
                 visible: np.ndarray) -> FrameResult:
