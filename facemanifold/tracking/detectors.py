@@ -225,7 +225,7 @@ class LandmarkDetectors:
         landmarks_2d : (F, n, 2) float
             Ground-truth landmark pixels.
         euler_deg : (F, 3) float, optional
-            Ground-truth [yaw, pitch, roll] of each frame, degrees (default 0: one view).
+            Ground-truth [yaw, pitch, roll] of each frame, degrees (default: all frontal).
         visible : (F, n) bool, optional
             Occluded landmarks are not used as training samples.
         neutral_shape : (n, 3) float, optional
