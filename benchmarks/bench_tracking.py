@@ -7,7 +7,7 @@ same inputs from the environment (``FACEMANIFOLD_BENCH_RENDER``, ``..._MODEL``,
 
 Two kinds of rows:
 
-- ``*_real_tv``, the thing issue 5 asks about: the real tracker (Algorithm 3, default
+- ``*_real_tv``: the real tracker (Algorithm 3, default
   ``TrackerConfig``) with the real Tensor Voting expression model on a rendered test video
   (``DIR/video.mp4``, ``camera.json``, ``face.ply``; e.g. ``facemanifold render
   scenes/test.toml`` + ``train`` + ``train-detectors``, see README). Frames are decoded
@@ -168,15 +168,17 @@ def run_real(render: str | os.PathLike, model: str | os.PathLike,
 
 def run_synthetic() -> list[dict]:
     from facemanifold.landmarks import EXPRESSIONS
+    from facemanifold.manifold.prior import Inference, NoPrior
     from facemanifold.tracking.backproject import FaceSurface
     from facemanifold.tracking.detectors import LandmarkDetectors
     from facemanifold.tracking.synthetic import make_sequence
-    from facemanifold.tracking.tracker import Inference, NoPrior, Tracker
+    from facemanifold.tracking.tracker import Tracker
 
     size, focal = (640, 480), 840.0
     train = make_sequence(30, size=size, focal=focal, seed=0, yaw_amp=25)
     test = make_sequence(60, size=size, focal=focal, seed=0, yaw_amp=20, phase=1.3)
-    det = LandmarkDetectors().fit(train.frames, train.landmarks_2d, train.euler_deg[:, 0])
+    det = LandmarkDetectors().fit(train.frames, train.landmarks_2d, train.euler_deg,
+                                  eyelids=False, pose_bias=False)
     surf = FaceSurface(train.face.mesh(), train.face.neutral_shape)
 
     class LinearPrior:
@@ -187,7 +189,7 @@ def run_synthetic() -> list[dict]:
             _, s, Vt = np.linalg.svd(B, full_matrices=False)
             self.V = Vt[s > 1e-6]
 
-        def infer(self, X):
+        def infer(self, X, *, noise_mm=None):
             z = np.zeros(8)
             return Inference(self.V.T @ (self.V @ X), z, z, z)
 

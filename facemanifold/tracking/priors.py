@@ -9,8 +9,8 @@ import numpy as np
 
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.landmarks import N_LANDMARKS
+from facemanifold.manifold.prior import NoPrior, SubspacePrior
 from facemanifold.tracking import PRIORS
-from facemanifold.tracking.tracker import NoPrior, SubspacePrior
 
 
 def load_prior(model: str | os.PathLike | None, kind: str = "tv"):

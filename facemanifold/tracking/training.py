@@ -13,9 +13,8 @@ from facemanifold.errors import InputError
 from facemanifold.io.groundtruth import load_groundtruth
 from facemanifold.io.video import iter_video
 from facemanifold.tracking import DETECTOR_TRAINING_FRAMES
-from facemanifold.tracking.detectors import LandmarkDetectors, fit_lids, fit_pose_bias
+from facemanifold.tracking.detectors import LandmarkDetectors
 from facemanifold.tracking.optical_flow import to_gray
-from facemanifold.tracking.tracker import TrackerConfig
 
 
 def training_frames(render_dirs, max_frames: int = DETECTOR_TRAINING_FRAMES):
@@ -63,13 +62,7 @@ def train_detectors(render_dirs, out: str | os.PathLike, *, method: str = "linea
     det = LandmarkDetectors(method=method, n_views=n_views, patch_size=patch_size,
                             train_radius=train_radius)
     t0 = time.perf_counter()
-    det.fit(frames, L, euler[:, 0], vis)
-    fit_lids(det, frames, L, euler_deg=euler)  # the per-eye upper-lid regressor (blinks)
-    cfg = TrackerConfig()
-    fit_pose_bias(det, frames, L, euler, vis,
-                  search_radius=cfg.detector_search_radius(det.train_radius),
-                  prior_sigma=cfg.prior_sigma)
-    det.neutral_shape_ = S0
+    det.fit(frames, L, euler, vis, neutral_shape=S0)
     det.save(out)
     return {"frames": len(frames), "stride": stride, "seconds": time.perf_counter() - t0,
             "out": str(out), "method": method, "n_views": n_views}
