@@ -1,6 +1,6 @@
 """Expression-manifold figures: training time, per-frame inference latency, Algorithm 1 latency.
 
-Realistic sizes: eight synthetic curved manifolds (facemanifold.manifold.synthetic),
+Realistic sizes: eight synthetic curved manifolds (facemanifold.testing.shapes),
 40 frames each (41 samples with the neutral) in R^126, like one rendered training
 sequence per expression (``scenes/train/*.toml``: 40 frames). Set
 ``FACEMANIFOLD_BENCH_RENDERS`` to a folder of render folders to train on those instead.
@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from facemanifold.landmarks import EXPRESSIONS  # noqa: E402
 from facemanifold.manifold.model import ExpressionModel  # noqa: E402
-from facemanifold.manifold.synthetic import deformation, neutral_face, training_set  # noqa: E402
+from facemanifold.testing.shapes import deformation, neutral_face, training_set  # noqa: E402
 
 
 def _samples():

@@ -19,7 +19,7 @@ Two kinds of rows:
   so: producing a trained model takes renders of all eight expressions (minutes of
   Blender), too much for a benchmark to make itself.
 - ``*_no_prior`` / ``*_linear_prior``: the synthetic textured face of
-  ``facemanifold.tracking.synthetic`` at 640x480 with no prior and a linear stand-in
+  ``facemanifold.testing.video`` at 640x480 with no prior and a linear stand-in
   prior (no inputs needed; detection, LK, pose and back-projection only).
 
 One core: BLAS/OpenMP threads 1 and ``cv2.setNumThreads(1)`` before anything runs, and
@@ -169,9 +169,9 @@ def run_real(render: str | os.PathLike, model: str | os.PathLike,
 def run_synthetic() -> list[dict]:
     from facemanifold.landmarks import EXPRESSIONS
     from facemanifold.manifold.prior import Inference, NoPrior
+    from facemanifold.testing.video import make_sequence
     from facemanifold.tracking.backproject import FaceSurface
     from facemanifold.tracking.detectors import LandmarkDetectors
-    from facemanifold.tracking.synthetic import make_sequence
     from facemanifold.tracking.tracker import Tracker
 
     size, focal = (640, 480), 840.0

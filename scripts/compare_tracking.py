@@ -1,4 +1,4 @@
-"""Issue 5's comparison: the tracker with the Tensor Voting prior, the SPCA prior and no
+"""Prior comparison: the tracker with the Tensor Voting prior, the SPCA prior and no
 prior, on a rendered test video, on its occluder version and with added image noise.
 
     .venv/bin/python scripts/compare_tracking.py RENDER_DIR --model MODEL.npz --out DIR \

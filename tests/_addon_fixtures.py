@@ -17,7 +17,7 @@ def face_geometry(step: float = 2.5):
 
     -> (P (n, 3) mm, quads (m, 4), landmark vertex indices (42,))
     """
-    from facemanifold.manifold.synthetic import neutral_face
+    from facemanifold.testing.shapes import neutral_face
 
     L = neutral_face()
     xs = np.arange(-80, 80 + 1e-9, step)
@@ -59,7 +59,7 @@ def write_fake_model(path: Path, *, n_rows: int = 201, hermite: bool = False) ->
 
     from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES
     from facemanifold.manifold.model import FORMAT, VERSION
-    from facemanifold.manifold.synthetic import deformation, neutral_face
+    from facemanifold.testing.shapes import deformation, neutral_face
 
     meta = {"format": FORMAT, "version": VERSION, "expressions": list(EXPRESSIONS),
             "landmark_names": list(LANDMARK_NAMES)}
@@ -80,6 +80,6 @@ def write_fake_model(path: Path, *, n_rows: int = 201, hermite: bool = False) ->
 
 def truth(e: str, s: float) -> np.ndarray:
     """Algorithm 1 of the fake model at slider s: (42, 3) mm displacement from neutral."""
-    from facemanifold.manifold.synthetic import deformation
+    from facemanifold.testing.shapes import deformation
 
     return deformation(e, float(s)).reshape(42, 3)

@@ -8,7 +8,7 @@ import numpy as np
 
 from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.manifold.model import ExpressionModel
-from facemanifold.manifold.synthetic import neutral_face, training_set
+from facemanifold.testing.shapes import neutral_face, training_set
 
 try:  # the real engine; the stand-in only while it is missing
     from facemanifold.tensor_voting import TensorVoting as ENGINE

@@ -1,7 +1,7 @@
 """The Blender add-on (blender_addon/): install, sliders -> mesh through the baked
 manifolds, keyframes under frame_set, track import, errors, clean unregister.
 
-The fake model is the permanent synthetic fixture (``facemanifold.manifold.synthetic``:
+The fake model is the permanent synthetic fixture (``facemanifold.testing.shapes``:
 curved 1-D manifolds, X = deformation(e, L / L_max)) written in the model file's
 synthesis-table format, so Algorithm 1's output at every L is known in closed form.
 """
@@ -489,7 +489,7 @@ def real_model(tmp_path_factory):
     """A small real ExpressionModel (Tensor Voting, Algorithm-1 tables) saved with its own
     ``save``: the file format the add-on meets in practice."""
     from facemanifold.manifold.model import ExpressionModel
-    from facemanifold.manifold.synthetic import neutral_face, training_set
+    from facemanifold.testing.shapes import neutral_face, training_set
 
     ts = training_set(n_frames=14)
     model = ExpressionModel(n_curve=41, n_perturb=1, n_components=1).fit(

@@ -36,7 +36,7 @@ def test_table_reader_follows_the_tables(tmp_path):
 @pytest.fixture(scope="module")
 def real_model_file(tmp_path_factory):
     from facemanifold.manifold.model import ExpressionModel
-    from facemanifold.manifold.synthetic import neutral_face, training_set
+    from facemanifold.testing.shapes import neutral_face, training_set
 
     ts = training_set(n_frames=14)
     model = ExpressionModel(n_curve=41, n_perturb=1, n_components=1).fit(

@@ -15,7 +15,7 @@ from facemanifold.cli import main
 from facemanifold.io.groundtruth import load_groundtruth
 from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.manifold.data import load_sequence
-from facemanifold.manifold.synthetic import synthetic_render
+from facemanifold.testing.shapes import synthetic_render
 
 
 @pytest.fixture(scope="module")

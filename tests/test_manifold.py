@@ -14,7 +14,7 @@ from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.manifold import ExpressionManifold
 from facemanifold.manifold.baselines import paper_baselines
 from facemanifold.manifold.expression_manifold import scale_rule
-from facemanifold.manifold.synthetic import deformation, neutral_face
+from facemanifold.testing.shapes import deformation, neutral_face
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from _manifold_fixtures import synthetic_model
 
 from facemanifold.errors import FileFormatError
 from facemanifold.manifold.model import FORMAT, VERSION, ExpressionModel
-from facemanifold.manifold.synthetic import deformation
+from facemanifold.testing.shapes import deformation
 
 
 @pytest.fixture(scope="module")

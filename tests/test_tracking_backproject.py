@@ -9,8 +9,8 @@ import trimesh
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.geometry import euler_to_rotation, intrinsics, project_head
 from facemanifold.io.face_mesh import read_face_mesh
-from facemanifold.tracking.backproject import FaceSurface, backproject_landmarks
-from facemanifold.tracking.synthetic import SyntheticFace
+from facemanifold.testing.video import SyntheticFace
+from facemanifold.tracking.backproject import FaceSurface
 
 K = intrinsics(500.0, 320, 240)
 
@@ -39,9 +39,6 @@ def test_projected_mesh_points_recovered(surface, pose):
         assert vis.sum() >= 38
     assert res.hit.all()
     assert np.abs(res.points[vis] - S[vis]).max() < 0.01
-    X = backproject_landmarks(uv, R, t, K, surface)
-    assert X.shape == (126,)
-    assert np.abs(X.reshape(42, 3)[vis]).max() < 0.01
 
 
 def test_moved_points_stay_on_surface(surface):

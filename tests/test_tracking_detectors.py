@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from facemanifold.errors import FileFormatError, InputError, NotFittedError
+from facemanifold.testing.video import make_sequence
 from facemanifold.tracking.detectors import LandmarkDetectors, similarity_fit
-from facemanifold.tracking.synthetic import make_sequence
 
 
 @pytest.fixture(scope="module")

@@ -16,9 +16,9 @@ from facemanifold.errors import InputError
 from facemanifold.geometry import rotation_angle_deg
 from facemanifold.landmarks import EXPRESSIONS
 from facemanifold.manifold.prior import Inference, NoPrior, Prior, SubspacePrior
+from facemanifold.testing.video import make_sequence, write_render_dir
 from facemanifold.tracking.backproject import FaceSurface
 from facemanifold.tracking.detectors import LandmarkDetectors
-from facemanifold.tracking.synthetic import make_sequence, write_render_dir
 from facemanifold.tracking.tracker import Tracker, TrackerConfig
 
 

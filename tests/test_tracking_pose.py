@@ -12,8 +12,8 @@ from facemanifold.geometry import (
     project_head,
     rotation_angle_deg,
 )
+from facemanifold.testing.video import SyntheticFace
 from facemanifold.tracking.pose import estimate_pose, visibility_weights
-from facemanifold.tracking.synthetic import SyntheticFace
 
 S0 = SyntheticFace().neutral_shape
 K = intrinsics(600.0, 640, 480)
@@ -55,8 +55,8 @@ def test_huber_and_weights():
 
 
 def test_visibility_self_occlusion():
+    from facemanifold.testing.video import SyntheticFace
     from facemanifold.tracking.backproject import FaceSurface
-    from facemanifold.tracking.synthetic import SyntheticFace
 
     face = SyntheticFace()
     surf = FaceSurface(face.mesh(step=3.0), face.neutral_shape)

@@ -13,9 +13,9 @@ Modules: ``video`` (``track_video``), ``training`` (``train_detectors``,
 forward-backward check), ``pose`` (eq. 10 by robust Levenberg-Marquardt), ``backproject``
 (rays onto the posed neutral mesh), ``detectors`` (per-landmark linear patch experts or
 Real AdaBoost), ``initialise`` (face box + detector-driven pose search), ``tracker`` (the
-Algorithm 3 loop; its prior is any ``facemanifold.manifold.prior.Prior``), ``synthetic`` (a ray-cast textured face
-for tests and benchmarks). File formats live in ``facemanifold.io`` (``camera``,
-``face_mesh``, ``track``, ``video``).
+Algorithm 3 loop; its prior is any ``facemanifold.manifold.prior.Prior``). File formats
+live in ``facemanifold.io`` (``camera``, ``face_mesh``, ``track``, ``video``); a synthetic
+textured face for tests and benchmarks in ``facemanifold.testing.video``.
 
 A session::
 

@@ -309,10 +309,3 @@ def _group_balls(groups: np.ndarray, centers: np.ndarray, rad: np.ndarray
         r = np.max(np.linalg.norm(centers[m] - c[g], axis=1) + rad[m])
         r2[g] = (r * (1.0 + 1e-9) + 1e-9) ** 2
     return c, r2
-
-
-def backproject_landmarks(pixels: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
-                          surface: FaceSurface) -> np.ndarray:
-    """Functional twin of :meth:`FaceSurface.backproject`: ``X~ = S~ - S0`` as (3n,)."""
-    res = surface.backproject(pixels, R, t, K)
-    return (res.points - surface.neutral_shape).ravel()

@@ -1,4 +1,4 @@
-"""Synthetic expression manifolds: a permanent, Blender-free test fixture.
+"""Synthetic expression manifolds with exact truth (no Blender).
 
 Eight curved 1-D manifolds in R^126, one per expression id, made by rotating
 groups of the 42 landmarks along arcs around pivots (a jaw, an eyelid about the
@@ -125,11 +125,6 @@ def deformation(expression: str, a: np.ndarray | float) -> np.ndarray:
         out[k] = S - S0
     out = out.reshape(a_arr.size, -1)
     return out[0] if np.ndim(a) == 0 else out
-
-
-def mixed_deformation(activations: dict[str, float]) -> np.ndarray:
-    """Sum of per-expression deformations (the additive model's generator), (126,)."""
-    return sum((deformation(e, float(a)) for e, a in activations.items()), np.zeros(126))
 
 
 def activation_profile(n_frames: int, *, onset: float = 0.35, hold: float = 0.2,
