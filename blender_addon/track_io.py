@@ -96,7 +96,7 @@ def activations(track: dict, mode: str = "WEIGHTED") -> dict:
     ``WEIGHTED`` (the default) reproduces the tracker's own shape estimate (eq. 11,
     X_hat = sum_c P(c) f_c(L_c)) exactly where the posterior is one-hot and closely
     elsewhere; ``ALL`` adds every manifold's projection and overshoots (the closed-loop
-    test in tests/test_addon.py measures both against the tracker's 2-D landmarks).
+    test in tests/blender/test_addon.py measures both against the tracker's 2-D landmarks).
     """
     L = track["L"]
     if mode == "ALL" or not track["p"]:

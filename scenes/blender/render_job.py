@@ -480,7 +480,7 @@ def _skin_world_landmarks_m(rig, depsgraph) -> np.ndarray:
 # world, whose 8-bit values (dither included) are the same in every frame. A background-only
 # frame is rendered once; each frame renders a border rectangle around the projected geometry
 # and is composited onto it. Cycles samples a pixel the same way with or without a border, so
-# the result is byte-identical to a full render (tests/test_render.py checks it).
+# the result is byte-identical to a full render (tests/blender/test_render.py checks it).
 
 #: pixels of margin around the projected vertices (the Gaussian pixel filter reaches ~1 px)
 BORDER_MARGIN_PX = 6

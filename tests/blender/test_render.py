@@ -25,7 +25,7 @@ from facemanifold.render import RenderError, render_scene
 from facemanifold.scenespec import load_spec
 from scenes.blender import conventions as cv
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 QUICK = ROOT / "scenes" / "quick.toml"
 L = N_LANDMARKS
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from _addon_fixtures import L_MAX, face_geometry, truth, write_fake_model
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_readers_import_without_blender():

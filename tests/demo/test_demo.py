@@ -14,7 +14,7 @@ import pytest
 from facemanifold.demo.stage_cache import StageRunner
 from facemanifold.landmarks import EXPRESSIONS
 
-SCENES = Path(__file__).resolve().parents[1] / "scenes"
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
 
 
 # ------------------------------------------------------------------ stage cache (fast)

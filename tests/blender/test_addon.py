@@ -21,7 +21,7 @@ from _addon_fixtures import L_MAX, face_geometry, truth, write_fake_model
 
 pytestmark = pytest.mark.blender
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TOL_MM = 0.1
 
 
