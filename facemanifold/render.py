@@ -50,7 +50,7 @@ def _child_env() -> dict:
     env["PYTHONPATH"] = os.pathsep.join([str(root), *filter(None, [env.get("PYTHONPATH")])])
     env.setdefault("PYTHONUNBUFFERED", "1")
     # the child's numpy does only small per-frame products (3 x 3 by 3 x 5000): BLAS threads cost
-    # more than they save, most of all on a loaded machine (gt-only wall ~200 -> ~260 frames/s)
+    # more than they save, most of all on a loaded machine
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     return env
 

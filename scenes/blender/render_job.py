@@ -46,16 +46,13 @@ QUALITY = {
     # samples, denoise, light bounces (max, diffuse, glossy), skin pore bump
     # (face_materials.set_skin_bump: "finite" = the material's Bump node as built, "analytic" =
     # the same normal from the exact gradient, "none")
-    # preview: 1 spp; the sub-pixel pore bump costs ~20% and changes a 640x480 frame well within
-    # the 1-spp noise (face pixels: mean |diff| 4.7 vs 19.3 between two noise seeds; 1.0 vs 2.4
-    # after a 3-pixel blur; without it the face is 0.9 grey levels brighter on average)
+    # preview: 1 spp; the sub-pixel pore bump is dropped (its change to a 640x480 frame is far
+    # below the 1-spp noise)
     "preview": {"samples": 1, "denoise": False, "bounces": (2, 1, 1), "skin_bump": "none"},
-    # The procedural skin shader dominates (~0.13 s per sample at 640x480 on 2 cores; bounces
-    # barely matter). 5 spp, no denoiser: OIDN wipes out the skin's fine albedo texture that
-    # point trackers lock onto. Noise is re-seeded per frame (like sensor noise). The analytic
-    # pore bump saves ~10% and differs from the finite-difference one by a quarter of the
-    # noise (face pixels: mean |diff| 1.5 vs 6.5 between two noise seeds; 0.19 vs 0.62 after
-    # a 3-pixel blur).
+    # eval: 5 spp, no denoiser (OIDN wipes out the skin's fine albedo texture that point
+    # trackers lock onto); noise re-seeded per frame (like sensor noise); the pore bump from
+    # its analytic gradient (cheaper than the Bump node, the same normal to well within the
+    # noise). The procedural skin shader dominates the cost; bounces barely matter.
     "eval": {"samples": 5, "denoise": False, "bounces": (4, 2, 2), "skin_bump": "analytic"},
 }
 MARKER_SAMPLES = 16
@@ -121,9 +118,8 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool, keep_frames: bool 
     q = QUALITY[quality]
     c.samples = MARKER_SAMPLES if markers else (spec.samples or q["samples"])
     c.use_adaptive_sampling = False
-    # keep Cycles' light tree (the default): turning it off saves ~5% per sample, but then
-    # lights are picked by power, not by orientation: at 1 spp the face gets far noisier and, in
-    # the 8-bit frame, ~15 grey levels darker on average (measured on scenes/test.toml)
+    # keep Cycles' light tree (the default): without it lights are picked by power, not by
+    # orientation, and a 1-spp face gets far noisier and darker
     c.use_light_tree = True
     c.use_denoising = bool(q["denoise"]) and not markers
     if c.use_denoising:  # the default OIDN settings add ~3 s per frame
