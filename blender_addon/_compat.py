@@ -23,6 +23,7 @@ def _load(vendored: str, fallback: str):
 
 landmarks = _load("landmarks", "facemanifold.landmarks")
 geometry = _load("geometry", "facemanifold.geometry")
+track_file = _load("track", "facemanifold.io.track")  # the track.csv schema and reader
 
 
 def face_builder():

@@ -1,7 +1,8 @@
 """Read the tracker's ``track.csv`` and turn head poses into object transforms (numpy only).
 
-Columns used: ``frame, success, pose_Tx, pose_Ty, pose_Tz`` (mm, OpenCV camera
-frame), ``pose_Rx, pose_Ry, pose_Rz`` (axis-angle radians, head -> camera) and
+Columns used (schema and reader: ``facemanifold.io.track``, vendored into the extension):
+``frame, success, pose_Tx, pose_Ty, pose_Tz`` (mm, OpenCV camera frame), ``pose_Rx,
+pose_Ry, pose_Rz`` (axis-angle radians, head -> camera), ``p_<expr>`` (posterior) and
 ``L_<expr>`` (manifold coordinate scaled to [0, 1] by the training maximum).
 
 Pose convention (facemanifold.geometry): ``X_cam = R_h X_head + t_h`` (mm); the scene
@@ -15,14 +16,13 @@ Then the mesh's ``matrix_world`` is::
 
 from __future__ import annotations
 
-import csv
 import os
 
 import numpy as np
 
-from ._compat import geometry, landmarks
+from ._compat import geometry, landmarks, track_file
 
-POSE_COLUMNS = ("pose_Tx", "pose_Ty", "pose_Tz", "pose_Rx", "pose_Ry", "pose_Rz")
+POSE_COLUMNS = track_file.POSE_COLUMNS
 
 
 class TrackFileError(ValueError):
@@ -30,55 +30,25 @@ class TrackFileError(ValueError):
 
 
 def read_track(path: str | os.PathLike) -> dict:
-    """-> dict(frame (n,) int, success (n,) bool, pose (n, 6), L {expr: (n,)}) of all rows."""
-    path = os.fspath(path)
-    name = os.path.basename(path)
-    if not os.path.isfile(path):
-        raise TrackFileError(f"no such file: {path}")
+    """-> dict(frame (n,) int, success (n,) bool, pose (n, 6), L {expr: (n,)}, p {expr: (n,)},
+    uv (n, 42, 2) or None) of all rows, read by the tracker's own ``track.csv`` reader
+    (``facemanifold.io.track``, vendored)."""
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise TrackFileError(f"{name}: cannot read as CSV ({exc})") from exc
-    if not rows:
-        raise TrackFileError(f"{name} is empty")
-    head = [h.strip() for h in rows[0]]
-    col = {h: i for i, h in enumerate(head)}
-    missing = [c for c in ("frame", "success", *POSE_COLUMNS) if c not in col]
-    if missing:
-        raise TrackFileError(f"{name} is not a facemanifold track.csv (missing columns: {', '.join(missing)})")
-    body = [r for r in rows[1:] if r and any(x.strip() for x in r)]
-    if not body:
-        raise TrackFileError(f"{name} has no rows")
+        tr = track_file.read_track(path, required=("frame", "success", *POSE_COLUMNS))
+    except track_file.FileFormatError as exc:
+        raise TrackFileError(str(exc)) from None
+    pose = np.column_stack([tr.t, tr.rvec])
+    success = tr.success & np.all(np.isfinite(pose), axis=1)
 
-    def num(c: str) -> np.ndarray:
-        try:
-            return np.array([float(r[col[c]]) if r[col[c]].strip() else np.nan for r in body])
-        except (ValueError, IndexError) as exc:
-            raise TrackFileError(f"{name}: column {c}: {exc}") from exc
+    def per_expression(values) -> dict:
+        if values is None:
+            return {}
+        return {e: np.clip(np.nan_to_num(values[:, k], nan=0.0), 0.0, 1.0)
+                for k, e in enumerate(tr.expressions) if e in landmarks.EXPRESSIONS}
 
-    def flag(c: str) -> np.ndarray:
-        out = []
-        for r in body:
-            v = r[col[c]].strip().lower() if col[c] < len(r) else ""
-            out.append(v in ("1", "1.0", "true", "yes"))
-        return np.array(out, dtype=bool)
-
-    frame = num("frame")
-    if np.any(~np.isfinite(frame)):
-        raise TrackFileError(f"{name}: empty frame numbers")
-    pose = np.column_stack([num(c) for c in POSE_COLUMNS])
-    success = flag("success") & np.all(np.isfinite(pose), axis=1)
-    L = {e: np.clip(np.nan_to_num(num(f"L_{e}"), nan=0.0), 0.0, 1.0)
-         for e in landmarks.EXPRESSIONS if f"L_{e}" in col}
-    p = {e: np.clip(np.nan_to_num(num(f"p_{e}"), nan=0.0), 0.0, 1.0)
-         for e in landmarks.EXPRESSIONS if f"p_{e}" in col}
-    uv = None
-    if all(f"{c}_{i}" in col for c in "xy" for i in range(landmarks.N_LANDMARKS)):
-        uv = np.stack([np.column_stack([num(f"{c}_{i}") for i in range(landmarks.N_LANDMARKS)])
-                       for c in "xy"], axis=2)  # (n, 42, 2) the tracker's 2-D landmarks
-    return {"frame": frame.astype(np.int64), "success": success, "pose": pose, "L": L, "p": p,
-            "uv": uv}
+    uv = tr.landmarks_2d if np.isfinite(tr.landmarks_2d).any() else None
+    return {"frame": tr.frame, "success": success, "pose": pose, "L": per_expression(tr.L),
+            "p": per_expression(tr.posterior), "uv": uv}
 
 
 #: How track.csv's per-manifold results become the eight slider values.

@@ -24,7 +24,8 @@ from facemanifold.io.atomic import atomic_open
 from facemanifold.resources import addon_dir, scenes_dir
 
 #: Always vendored besides the face builder: the add-on itself imports these.
-ADDON_NEEDS = ("facemanifold.landmarks", "facemanifold.geometry", "scenes.blender.conventions")
+ADDON_NEEDS = ("facemanifold.landmarks", "facemanifold.geometry", "facemanifold.io.track",
+               "scenes.blender.conventions")
 #: Third-party modules a vendored file may import (stock Blender ships them).
 ALLOWED_THIRD_PARTY = {"bpy", "bmesh", "mathutils", "bpy_extras", "numpy", "gpu", "idprop"}
 _PROJECT = ("facemanifold", "scenes")

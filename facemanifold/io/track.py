@@ -16,8 +16,8 @@ reader and the typed :class:`Track` (numpy and stdlib only).
 Numbers are written with 6 significant digits, NaN as ``nan`` (a lost frame). ``track.json``
 beside it holds the run's metadata (video, camera, inputs, timings, versions).
 
-The Blender add-on keeps its own reader (``blender_addon/track_io.py``) so that it installs
-without this package.
+The Blender add-on reads tracks with this module too (``facemanifold addon build`` vendors
+it: it needs numpy and the standard library only).
 """
 
 from __future__ import annotations

@@ -244,18 +244,19 @@ def test_synthesize_keys_neutral_apex_neutral(scene):
 
 
 def write_track(path: Path, poses, L, success):
+    """A track.csv written by the tracker's own writer: poses (F, 6) (T mm, R axis-angle),
+    L (F, 8) scaled manifold coordinates, success (F,); flat posteriors."""
+    from facemanifold.io.track import Track, write_track_csv
     from facemanifold.landmarks import EXPRESSIONS
 
-    cols = ["frame", "timestamp", "success", "confidence", "pose_Tx", "pose_Ty", "pose_Tz",
-            "pose_Rx", "pose_Ry", "pose_Rz", "yaw", "pitch", "roll"]
-    cols += [f"x_{i}" for i in range(42)] + [f"y_{i}" for i in range(42)]
-    cols += [f"{c}_{i}" for c in "XYZ" for i in range(42)]
-    cols += [f"p_{e}" for e in EXPRESSIONS] + [f"L_{e}" for e in EXPRESSIONS]
-    lines = [",".join(cols)]
-    for f, (pose, lv, ok) in enumerate(zip(poses, L, success)):
-        row = [f, f / 25.0, int(ok), 0.9, *pose, 0, 0, 0] + [0] * (84 + 126) + [0.125] * 8 + list(lv)
-        lines.append(",".join(str(v) for v in row))
-    path.write_text("\n".join(lines) + "\n")
+    poses, L = np.asarray(poses, float), np.asarray(L, float)
+    F, E = len(poses), len(EXPRESSIONS)
+    write_track_csv(path, Track(
+        frame=np.arange(F), timestamp=np.arange(F) / 25.0, success=np.asarray(success, bool),
+        confidence=np.full(F, 0.9), t=poses[:, :3], rvec=poses[:, 3:], euler_deg=np.zeros((F, 3)),
+        landmarks_2d=np.zeros((F, 42, 2)), landmarks_3d_camera=np.zeros((F, 42, 3)),
+        expressions=EXPRESSIONS, posterior=np.full((F, E), 0.125), L=L, Lraw=L,
+        activation=0.125 * L))
     return path
 
 
