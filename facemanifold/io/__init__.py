@@ -1,4 +1,4 @@
 """File formats, one module each, with its writer, its reader and a typed record (no
 Blender here): ``atomic`` (atomic writes), ``camera`` (camera.json), ``face_mesh``
-(face.ply), ``groundtruth`` (groundtruth.json), ``track`` (track.csv, track.json),
-``video`` (video.mp4)."""
+(face.ply), ``groundtruth`` (groundtruth.json), ``ljson`` (menpo's .ljson landmarks),
+``pts`` (iBUG .pts landmarks), ``track`` (track.csv, track.json), ``video`` (video.mp4)."""
