@@ -96,7 +96,24 @@ TARGETS: tuple[Target, ...] = (
     Target("tracking_fps", "Tracking", "speed (frames/s, this machine, shared CPU)", ">=", 30.0,
            "frames/s", "project", "real time: the paper's tracker runs near 1 fps and names "
            "real time as its aim, section 4"),
+    Target("peer_detection_dlib", "Faces", "dlib's HOG detector finds the face (frontal frames)",
+           ">=", 0.95, "share", "project", ""),
+    Target("peer_detection_mediapipe", "Faces",
+           "MediaPipe FaceMesh finds the face (frontal frames)", ">=", 0.99, "share", "project", ""),
+    Target("peer_nme_ratio", "Faces", "landmark NME on renders / on real annotated photos: {}",
+           "<=", 1.3, "", "project", "", digits=".1f"),
+    Target("identities_distinct", "Faces",
+           "different identities: dlib descriptor distance > 0.6 (share of pairs)", ">=", 0.95,
+           "share", "project", "0.6 is dlib's same-person threshold"),
+    Target("identity_consistent", "Faces",
+           "one identity across poses and expressions: distance < 0.6 (share of pairs)", ">=",
+           0.95, "share", "project", "0.6 is dlib's same-person threshold"),
+    Target("identities_measured", "Faces", "identities measured", ">=", 50, "identities",
+           "project", ""),
 )
+
+#: dlib's same-person threshold: face descriptors closer than this are one person.
+SAME_PERSON_DISTANCE = 0.6
 
 _BY_NAME = {t.name: t for t in TARGETS}
 
