@@ -38,26 +38,20 @@ COLUMNS = ("condition", "prior", "lost_frames", "mean_px", "p95_px", "rotation_d
 
 def noisy_copy(render: Path, out: Path, sigma: float, seed: int = 0) -> Path:
     """``render`` with Gaussian noise (sigma grey levels) on every frame, as a render folder."""
-    import cv2
-
-    from facemanifold.io.video import iter_video
+    from facemanifold.io.video import iter_video, probe_video, write_video
 
     out.mkdir(parents=True, exist_ok=True)
     for name in ("camera.json", "face.ply", "groundtruth.json"):
         shutil.copy2(render / name, out / name)
     rng = np.random.default_rng(seed)
-    cap = cv2.VideoCapture(str(render / "video.mp4"))
-    fps = cap.get(cv2.CAP_PROP_FPS) or 25.0
-    cap.release()
-    writer = None
-    for frame in iter_video(render / "video.mp4"):
-        if writer is None:
-            h, w = frame.shape[:2]
-            writer = cv2.VideoWriter(str(out / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                     fps, (w, h))
-        noisy = frame.astype(np.float32) + rng.normal(0, sigma, frame.shape).astype(np.float32)
-        writer.write(np.clip(np.rint(noisy), 0, 255).astype(np.uint8))
-    writer.release()
+    _, fps = probe_video(render / "video.mp4")
+
+    def noisy():
+        for frame in iter_video(render / "video.mp4"):
+            noise = rng.normal(0, sigma, frame.shape).astype(np.float32)
+            yield np.clip(np.rint(frame.astype(np.float32) + noise), 0, 255).astype(np.uint8)
+
+    write_video(out / "video.mp4", noisy(), fps)
     return out
 
 

@@ -14,9 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from facemanifold.errors import FileFormatError
+from facemanifold.errors import FileFormatError, InputError
 from facemanifold.io.atomic import write_json
 from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
+
+N_IBUG68 = 68
+#: the per-frame keys of the 68-point record ``frames[i]["ibug68"]``
+IBUG68_KEYS = ("landmarks_2d", "landmarks_3d_camera", "landmarks_3d_head", "visible")
 
 FORMAT = "facemanifold.groundtruth"
 VERSION = 1
@@ -43,6 +47,9 @@ class GroundTruth:
     landmarks_2d (F, 42, 2); landmarks_3d_camera (F, 42, 3); landmarks_3d_head (F, 42, 3);
     visible (F, 42) bool; head_R (F, 3, 3); head_t (F, 3); euler_deg (F, 3) yaw/pitch/roll;
     activations (F, 8) in EXPRESSIONS order; neutral_shape (42, 3) head frame.
+    All 68 iBUG points (iBUG order, 0-based; the 42 are rows ``ibug68`` of them), None in
+    files written before they were recorded: landmarks68_2d (F, 68, 2);
+    landmarks68_3d_camera (F, 68, 3); landmarks68_3d_head (F, 68, 3); visible68 (F, 68) bool.
     """
 
     image_size: tuple[int, int]
@@ -61,11 +68,20 @@ class GroundTruth:
     head_t: np.ndarray
     euler_deg: np.ndarray
     activations: np.ndarray
+    landmarks68_2d: np.ndarray | None = None
+    landmarks68_3d_camera: np.ndarray | None = None
+    landmarks68_3d_head: np.ndarray | None = None
+    visible68: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
         return int(self.frame_index.shape[0])
+
+    @property
+    def has_ibug68(self) -> bool:
+        """True when the file carries all 68 iBUG points per frame."""
+        return self.landmarks68_2d is not None
 
     def deformations(self) -> np.ndarray:
         """(F, 126) X = S - S0 in head coordinates (paper eq. 2)."""
@@ -149,11 +165,38 @@ def load_groundtruth(path: str | os.PathLike) -> GroundTruth:
                 (F, len(expressions)),
                 "activations",
             ),
+            **_read_ibug68(frames, path),
             extra={k: v for k, v in doc.items() if k not in _KNOWN_KEYS},
         )
     except (KeyError, TypeError, IndexError) as exc:
         raise FileFormatError(f"{path}: missing or malformed field {exc}") from None
     return gt
+
+
+def _read_ibug68(frames: list, path: Path) -> dict:
+    """The 68-point fields of ``GroundTruth`` from ``frames[i]["ibug68"]`` (all None when no
+    frame has one; every frame must have one when any does)."""
+    has = [isinstance(f, dict) and "ibug68" in f for f in frames]
+    if not any(has):
+        return {}
+    if not all(has):
+        raise FileFormatError(f"{path}: frame {has.index(False)} has no ibug68 record "
+                              "(other frames do)")
+    recs = [f["ibug68"] for f in frames]
+    for i, r in enumerate(recs):
+        if not isinstance(r, dict):
+            raise FileFormatError(f"{path}: frames[{i}].ibug68 must be an object")
+        missing = [k for k in IBUG68_KEYS if k not in r]
+        if missing:
+            raise FileFormatError(f"{path}: frames[{i}].ibug68 has no {missing[0]}")
+    F, n = len(frames), N_IBUG68
+    stack = lambda key, shape: _array([r[key] for r in recs], (F, *shape), f"ibug68.{key}")  # noqa: E731
+    return {
+        "landmarks68_2d": stack("landmarks_2d", (n, 2)),
+        "landmarks68_3d_camera": stack("landmarks_3d_camera", (n, 3)),
+        "landmarks68_3d_head": stack("landmarks_3d_head", (n, 3)),
+        "visible68": _array([r["visible"] for r in recs], (F, n), "ibug68.visible", dtype=bool),
+    }
 
 
 _KNOWN_KEYS = {
@@ -163,8 +206,18 @@ _KNOWN_KEYS = {
 
 
 def save_groundtruth(path: str | os.PathLike, gt: GroundTruth) -> None:
-    """Write ``gt`` as ``groundtruth.json`` atomically."""
+    """Write ``gt`` as ``groundtruth.json`` atomically (the 68-point fields: all four or none)."""
     r = lambda a: np.round(np.asarray(a, dtype=float), 6).tolist()  # noqa: E731
+    fields68 = (gt.landmarks68_2d, gt.landmarks68_3d_camera, gt.landmarks68_3d_head, gt.visible68)
+    ibug68 = fields68[0] is not None
+    if any((f is None) == ibug68 for f in fields68):
+        raise InputError("save_groundtruth: give all four 68-point fields or none")
+    if ibug68:
+        F, n = gt.n_frames, N_IBUG68
+        for f, shape in zip(fields68, ((F, n, 2), (F, n, 3), (F, n, 3), (F, n))):
+            if np.shape(f) != shape:
+                raise InputError(f"save_groundtruth: a 68-point field has shape {np.shape(f)}, "
+                                 f"expected {shape}")
     doc = {
         "format": FORMAT,
         "version": VERSION,
@@ -182,6 +235,12 @@ def save_groundtruth(path: str | os.PathLike, gt: GroundTruth) -> None:
                 "landmarks_3d_camera": r(gt.landmarks_3d_camera[i]),
                 "landmarks_3d_head": r(gt.landmarks_3d_head[i]),
                 "visible": [bool(v) for v in gt.visible[i]],
+                **({"ibug68": {
+                    "landmarks_2d": r(gt.landmarks68_2d[i]),
+                    "landmarks_3d_camera": r(gt.landmarks68_3d_camera[i]),
+                    "landmarks_3d_head": r(gt.landmarks68_3d_head[i]),
+                    "visible": [bool(v) for v in gt.visible68[i]],
+                }} if ibug68 else {}),
                 "head_pose": {
                     "R": r(gt.head_R[i]),
                     "t": r(gt.head_t[i]),

@@ -105,7 +105,8 @@ def track_video(video: str | os.PathLike, out: str | os.PathLike, *,
                                   landmarks_2d=r.landmarks_2d, visible=r.visible,
                                   shape_head=r.shape_head, R=r.R, t=r.t, K=K,
                                   posterior=r.posterior, expressions=expressions)
-                     for r, frame in zip(results, iter_video(video, max_frames=n))), fps)
+                     for r, frame in zip(results, iter_video(video, max_frames=n))), fps,
+                    pad_odd=True)
     summary = {
         "format": TRACK_FORMAT, "version": TRACK_VERSION,
         "video": str(video), "n_frames": n, "fps": fps, "image_size": [W, H],

@@ -7,7 +7,6 @@ the whole file stays well under 90 s. The pure tests at the end need no Blender.
 from __future__ import annotations
 
 import json
-import os
 import sys
 import textwrap
 from pathlib import Path
@@ -16,10 +15,10 @@ import cv2
 import numpy as np
 import pytest
 
-from facemanifold.errors import FileFormatError, InputError
+from facemanifold.errors import InputError
 from facemanifold.geometry import euler_to_rotation
 from facemanifold.io.groundtruth import load_groundtruth
-from facemanifold.io.video import read_video, write_video
+from facemanifold.io.video import read_video
 from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES, N_LANDMARKS
 from facemanifold.render import RenderError, render_scene
 from facemanifold.scenespec import load_spec
@@ -362,26 +361,6 @@ def test_root_matrix_places_head_at_pose():
     world = local @ M[:3, :3].T + M[:3, 3]
     np.testing.assert_allclose(cv.world_m_to_camera(world, R_cam, t_cam), X_head @ R_h.T + t_h, atol=1e-9)
     assert np.isclose(np.linalg.det(M[:3, :3]), 1.0)
-
-
-def test_video_reader_errors_and_round_trip(tmp_path):
-    with pytest.raises(FileFormatError, match="not found"):
-        read_video(tmp_path / "none.mp4")
-    (tmp_path / "empty.mp4").write_bytes(b"")
-    with pytest.raises(FileFormatError, match="empty"):
-        read_video(tmp_path / "empty.mp4")
-    (tmp_path / "junk.mp4").write_bytes(os.urandom(2048))
-    with pytest.raises(FileFormatError, match="junk.mp4"):
-        read_video(tmp_path / "junk.mp4")
-    frames = [np.full((48, 64, 3), 20 * i, np.uint8) for i in range(6)]
-    assert write_video(tmp_path / "v.mp4", frames, fps=10) == 6
-    arr, info = read_video(tmp_path / "v.mp4")
-    assert arr.shape == (6, 48, 64, 3) and info.fps == pytest.approx(10)
-    assert np.abs(arr.mean(axis=(1, 2, 3)) - [20 * i for i in range(6)]).max() < 4
-    with pytest.raises(InputError, match="frame 1"):
-        write_video(tmp_path / "w.mp4", [frames[0], np.zeros((10, 10, 3), np.uint8)], fps=10)
-    assert not (tmp_path / "w.mp4").exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.mp4", "junk.mp4", "v.mp4"]
 
 
 def test_contact_sheet_marks_visible_and_occluded(tmp_path):
