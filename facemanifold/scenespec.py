@@ -33,11 +33,17 @@ import numpy as np
 
 from facemanifold.errors import InputError
 from facemanifold.geometry import euler_to_rotation, intrinsics
+from facemanifold.io.video import DEFAULT_CRF
 from facemanifold.landmarks import EXPRESSIONS
 
 QUALITIES = ("preview", "eval")
 LIGHT_TYPES = ("point", "area", "sun")
 OCCLUDER_SHAPES = ("ellipsoid", "box")
+LIGHTING_RIGS = ("default", "studio", "side", "overhead", "warm", "cool", "dim")
+BACKGROUND_KINDS = ("solid", "gradient", "texture")
+#: camera.resolution bounds (width, height), inclusive
+MIN_RESOLUTION = (320, 240)
+MAX_RESOLUTION = (1920, 1080)
 
 
 # --------------------------------------------------------------------------- dataclasses
@@ -136,6 +142,50 @@ class OccluderSpec:
 @dataclass(frozen=True)
 class LightingSpec:
     jitter: float = 0.0  # relative, seed-determined: power *= 1 + U(-j, j), position += U(-j, j) * 100 mm
+    rig: str | None = "default"  # a LIGHTING_RIGS name, None when the spec lists [[lights]]
+
+
+@dataclass(frozen=True)
+class BackgroundSpec:
+    """What the camera sees behind the face. ``solid`` without ``color``: the world colour
+    as Cycles renders it ([world]). Any other background is a backdrop image composited
+    behind the face's alpha (it does not light the face; the [world] colour still does)."""
+
+    kind: str = "solid"
+    color: tuple[float, float, float] | None = None  # solid: sRGB [0, 1]
+    colors: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None  # gradient
+    angle_deg: float = 0.0  # gradient direction: 0 top -> bottom, 90 left -> right
+    texture_seed: int | None = None  # texture: a procedural backdrop ...
+    image: Path | None = None  # ... or an image file
+    blur_px: float = 0.0  # Gaussian blur sigma of the backdrop (px), an out-of-focus look
+
+    @property
+    def composited(self) -> bool:
+        """True unless the camera sees the world shader itself (solid without a colour)."""
+        return not (self.kind == "solid" and self.color is None)
+
+    def backdrop(self, width: int, height: int) -> np.ndarray | None:
+        """(H, W, 3) uint8 BGR backdrop, or None for the world colour (not composited)."""
+        from facemanifold import appearance as ap
+
+        if not self.composited:
+            return None
+        if self.kind == "solid":
+            img = ap.solid_image(self.color, width, height)
+        elif self.kind == "gradient":
+            img = ap.gradient_image(self.colors, self.angle_deg, width, height)
+        elif self.image is not None:
+            img = ap.image_backdrop(self.image, width, height)
+        else:
+            img = ap.procedural_texture(self.texture_seed, width, height)
+        return ap.blur(img, self.blur_px)
+
+
+@dataclass(frozen=True)
+class VideoSpec:
+    noise_sigma: float = 0.0  # grey levels of seeded Gaussian sensor noise on each 8-bit frame
+    motion_blur: float = 0.0  # Cycles shutter, in frames, centred on each frame; 0 = off
+    crf: int = DEFAULT_CRF  # H.264 constant rate factor of video.mp4
 
 
 @dataclass(frozen=True)
@@ -153,6 +203,8 @@ class SceneSpec:
     pose: tuple[PoseKey, ...]
     expressions: tuple[ExpressionKey, ...]
     occluder: OccluderSpec | None
+    background: BackgroundSpec = BackgroundSpec()
+    video: VideoSpec = VideoSpec()
     samples: int | None = None  # overrides the quality preset's Cycles samples
     source: Path | None = None
     raw: dict = field(default_factory=dict, compare=False)
@@ -162,44 +214,50 @@ class SceneSpec:
     def frame_indices(self) -> np.ndarray:
         return np.arange(self.frames)
 
-    def euler_deg(self) -> np.ndarray:
-        """(F, 3) yaw, pitch, roll per frame."""
+    def _times(self, frames) -> np.ndarray:
+        return self.frame_indices() if frames is None else np.asarray(frames, float).reshape(-1)
+
+    def euler_deg(self, frames=None) -> np.ndarray:
+        """(F, 3) yaw, pitch, roll per frame (or at the given, possibly fractional, frames)."""
+        f = self._times(frames)
         if not self.pose:
-            return np.zeros((self.frames, 3))
+            return np.zeros((len(f), 3))
         keys = [k.frame for k in self.pose]
         vals = np.array([[k.yaw, k.pitch, k.roll] for k in self.pose])
-        return interpolate_keys(keys, vals, self.frame_indices())
+        return interpolate_keys(keys, vals, f)
 
-    def head_translation_mm(self) -> np.ndarray:
+    def head_translation_mm(self, frames=None) -> np.ndarray:
         """(F, 3) head origin in the camera frame (mm)."""
+        f = self._times(frames)
         base = np.array([0.0, 0.0, self.camera.distance_mm])
         if not self.pose:
-            return np.tile(base, (self.frames, 1))
+            return np.tile(base, (len(f), 1))
         keys = [k.frame for k in self.pose]
         vals = np.array([k.translation_mm for k in self.pose])
-        return base + interpolate_keys(keys, vals, self.frame_indices())
+        return base + interpolate_keys(keys, vals, f)
 
-    def head_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def head_pose(self, frames=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per frame head -> camera: R (F, 3, 3), t (F, 3) mm, euler (F, 3) degrees."""
-        eul = self.euler_deg()
+        eul = self.euler_deg(frames)
         R = np.stack([euler_to_rotation(*e) for e in eul])
-        return R, self.head_translation_mm(), eul
+        return R, self.head_translation_mm(frames), eul
 
-    def activations(self) -> np.ndarray:
+    def activations(self, frames=None) -> np.ndarray:
         """(F, 8) activations in ``EXPRESSIONS`` order."""
+        f = self._times(frames)
         if not self.expressions:
-            return np.zeros((self.frames, len(EXPRESSIONS)))
+            return np.zeros((len(f), len(EXPRESSIONS)))
         keys = [k.frame for k in self.expressions]
         vals = np.stack([k.vector() for k in self.expressions])
-        return np.clip(interpolate_keys(keys, vals, self.frame_indices()), 0.0, 1.0)
+        return np.clip(interpolate_keys(keys, vals, f), 0.0, 1.0)
 
-    def occluder_positions_mm(self) -> np.ndarray | None:
+    def occluder_positions_mm(self, frames=None) -> np.ndarray | None:
         """(F, 3) occluder centre in the camera frame, or None without an occluder."""
         if self.occluder is None:
             return None
         keys = [k.frame for k in self.occluder.keys]
         vals = np.array([k.position_mm for k in self.occluder.keys])
-        return interpolate_keys(keys, vals, self.frame_indices())
+        return interpolate_keys(keys, vals, self._times(frames))
 
     def light_jitter(self) -> list[dict]:
         """Seed-determined per-light jitter: [{"power_scale", "offset_mm"}] (same seed -> same)."""
@@ -265,7 +323,7 @@ def interpolate_keys(key_frames, key_values, frames) -> np.ndarray:
 
 _TOP_KEYS = {
     "name", "fps", "frames", "seed", "quality", "samples", "face", "camera", "lights", "world",
-    "lighting", "pose", "expressions", "occluder",
+    "lighting", "background", "video", "pose", "expressions", "occluder",
 }
 
 
@@ -452,6 +510,12 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
     res = cs.vector("resolution", 2, (640, 480), gt=0)
     if res is not None and any(int(x) != x for x in res):
         raise InputError(f"camera.resolution: must be two positive integers, got {list(res)}")
+    if not all(lo <= int(x) <= hi for x, lo, hi in zip(res, MIN_RESOLUTION, MAX_RESOLUTION)):
+        raise InputError(f"camera.resolution: must lie between {MIN_RESOLUTION[0]}x{MIN_RESOLUTION[1]}"
+                         f" and {MAX_RESOLUTION[0]}x{MAX_RESOLUTION[1]}, got {int(res[0])}x{int(res[1])}")
+    if any(int(x) % 2 for x in res):
+        raise InputError(f"camera.resolution: width and height must be even (H.264 4:2:0 video), "
+                         f"got {int(res[0])}x{int(res[1])}")
     if cs.has("focal_px") and cs.has("focal_mm"):
         raise InputError("camera.focal_px: give either focal_px or focal_mm (+ sensor_width_mm), not both")
     focal_px = cs.number("focal_px", None, gt=0)
@@ -470,7 +534,14 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
     if not camera.clip_start_mm < camera.distance_mm < camera.clip_end_mm:
         raise InputError("camera.distance_mm: must lie between clip_start_mm and clip_end_mm")
 
-    # lights
+    # lights: explicit [[lights]], or a lighting rig
+    lg = _Section(top.get("lighting", {}), "lighting")
+    if "lights" in doc and lg.has("rig"):
+        raise InputError("lighting.rig: give either a lighting rig or [[lights]], not both")
+    rig = lg.string("rig", "default", choices=LIGHTING_RIGS)
+    lighting = LightingSpec(jitter=lg.number("jitter", 0.0, ge=0, le=0.5),
+                            rig=None if "lights" in doc else rig)
+    lg.done()
     lights = []
     if "lights" in doc:
         for i, lt in enumerate(_table_list(top.get("lights"), "lights")):
@@ -484,15 +555,20 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
             ))
             ls.done()
     else:
-        lights = list(DEFAULT_LIGHTS)
+        lights = list(rig_lights(rig, camera.distance_mm))
 
     ws = _Section(top.get("world", {}), "world")
     world = WorldSpec(color=ws.vector("color", 3, WorldSpec.color, ge=0),
                       strength=ws.number("strength", 1.0, ge=0))
     ws.done()
-    lg = _Section(top.get("lighting", {}), "lighting")
-    lighting = LightingSpec(jitter=lg.number("jitter", 0.0, ge=0, le=0.5))
-    lg.done()
+    background = _parse_background(top.get("background", {}), base)
+    vs = _Section(top.get("video", {}), "video")
+    crf = vs.integer("crf", DEFAULT_CRF, ge=0)
+    if crf > 51:
+        raise InputError(f"video.crf: must be <= 51, got {crf}")
+    video = VideoSpec(noise_sigma=vs.number("noise_sigma", 0.0, ge=0, le=50),
+                      motion_blur=vs.number("motion_blur", 0.0, ge=0, le=1), crf=crf)
+    vs.done()
 
     # head pose keys
     pose = []
@@ -556,14 +632,98 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
         name=spec_name, fps=fps, frames=n_frames, seed=seed, quality=quality,
         face=face, camera=camera, lights=tuple(lights), world=world, lighting=lighting,
         pose=tuple(pose), expressions=tuple(exprs), occluder=occluder,
-        samples=samples, source=source, raw=doc,
+        background=background, video=video, samples=samples, source=source, raw=doc,
     )
 
 
-DEFAULT_LIGHTS: tuple[LightSpec, ...] = (
-    LightSpec(type="area", position_mm=(350.0, -250.0, 50.0), power_w=20.0, size_mm=400.0),
-    LightSpec(type="area", position_mm=(-400.0, -100.0, 100.0), power_w=8.0, size_mm=500.0),
-)
+def _colour(value: Any, field_name: str) -> tuple[float, float, float]:
+    if (not isinstance(value, list) or len(value) != 3
+            or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not 0 <= x <= 1
+                   for x in value)):
+        raise InputError(f"{field_name}: must be an sRGB colour [r, g, b] in [0, 1], got {value!r}")
+    return tuple(float(x) for x in value)
+
+
+def _parse_background(table: Any, base: Path | None) -> BackgroundSpec:
+    """``[background]``: the keys each kind takes (scenes/README.md)."""
+    bs = _Section(table, "background")
+    kind = bs.string("kind", "solid", choices=BACKGROUND_KINDS)
+    own = {"solid": {"color"}, "gradient": {"colors", "angle_deg"},
+           "texture": {"texture_seed", "image"}}[kind] | {"kind", "blur_px"}
+    for key in bs.t:
+        if key not in own:
+            raise InputError(f"background.{key}: not a key of a {kind!r} background "
+                             f"(it takes {', '.join(sorted(own - {'kind'}))})")
+    blur_px = bs.number("blur_px", 0.0, ge=0, le=50)
+    if kind == "solid":
+        color = _colour(bs.get("color"), "background.color") if bs.has("color") else None
+        return BackgroundSpec(kind=kind, color=color, blur_px=blur_px)
+    if kind == "gradient":
+        colors = bs.get("colors")
+        if not bs.has("colors"):
+            raise InputError("background.colors: required for a gradient ([[r, g, b], [r, g, b]])")
+        if not isinstance(colors, list) or len(colors) != 2:
+            raise InputError(f"background.colors: must be two sRGB colours [[r, g, b], [r, g, b]], "
+                             f"got {colors!r}")
+        pair = tuple(_colour(c, f"background.colors[{i}]") for i, c in enumerate(colors))
+        return BackgroundSpec(kind=kind, colors=pair, angle_deg=bs.number("angle_deg", 0.0),
+                              blur_px=blur_px)
+    if bs.has("texture_seed") == bs.has("image"):
+        raise InputError("background.texture_seed: a texture background needs exactly one of "
+                         "texture_seed (procedural) or image (a file)")
+    if bs.has("image"):
+        img = _resolve(base, bs.string("image"), "background.image")
+        if img.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp"):
+            raise InputError(f"background.image: {img.name} is not a PNG/JPEG/BMP/TIFF/WebP image")
+        return BackgroundSpec(kind=kind, image=img, blur_px=blur_px)
+    return BackgroundSpec(kind=kind, texture_seed=bs.integer("texture_seed", ge=0), blur_px=blur_px)
+
+
+# Lighting rigs: (type, offset from the nominal head position [0, 0, camera.distance_mm] in
+# camera axes (x right, y down, z forward; mm), power (W), size (mm), colour temperature
+# (K, None = white)). Every light aims at the head; "default" is the historical key + fill.
+_KEY_FILL = (("area", (350.0, -250.0, -600.0), 20.0, 400.0),
+             ("area", (-400.0, -100.0, -550.0), 8.0, 500.0))
+LIGHTING_RIG_TABLE: dict[str, tuple] = {
+    # key (image right, above the camera) + fill (left): soft area lights near the camera
+    "default": tuple((*lt, None) for lt in _KEY_FILL),
+    # three soft boxes: a large key, a broad fill opposite it, a rim light behind the head
+    "studio": (("area", (450.0, -300.0, -450.0), 18.0, 600.0, None),
+               ("area", (-500.0, -50.0, -450.0), 7.0, 600.0, None),
+               ("area", (-350.0, -350.0, 250.0), 6.0, 300.0, None)),
+    # one hard light from the subject's left, nearly square to the view: half the face in
+    # shadow, hard cast shadows of the nose, brows and lids (a 5 mm point source)
+    "side": (("point", (700.0, -80.0, -100.0), 80.0, 5.0, None),),
+    # a ceiling panel above and in front of the head (60 degrees up), a faint bounce from below
+    "overhead": (("area", (0.0, -600.0, -350.0), 30.0, 600.0, None),
+                 ("area", (0.0, 150.0, -600.0), 4.0, 600.0, None)),
+    # the default key + fill at the colour of tungsten (3000 K) / overcast shade (9000 K)
+    "warm": tuple((*lt, 3000.0) for lt in _KEY_FILL),
+    "cool": tuple((*lt, 9000.0) for lt in _KEY_FILL),
+    # the default key + fill two stops (4x) darker
+    "dim": tuple((t, p, w / 4.0, sz, None) for t, p, w, sz in _KEY_FILL),
+}
+
+
+def rig_lights(rig: str, distance_mm: float) -> tuple[LightSpec, ...]:
+    """The lights of a ``LIGHTING_RIGS`` rig for a head at ``distance_mm`` (camera axes, mm)."""
+    from facemanifold.appearance import blackbody_rgb
+
+    if rig not in LIGHTING_RIG_TABLE:
+        raise InputError(f"lighting.rig: must be one of {list(LIGHTING_RIGS)}, got {rig!r}")
+    out = []
+    for kind, offset, power, size, kelvin in LIGHTING_RIG_TABLE[rig]:
+        pos = (offset[0], offset[1], offset[2] + distance_mm)
+        color = (1.0, 1.0, 1.0)
+        if kelvin is not None:  # unit luminance: the brightest channel 1, the power scaled
+            rgb = blackbody_rgb(kelvin)
+            color, power = tuple(c / max(rgb) for c in rgb), power * max(rgb)
+        out.append(LightSpec(type=kind, position_mm=pos, power_w=power, size_mm=size, color=color))
+    return tuple(out)
+
+
+#: the lights of a spec without [[lights]] or [lighting] rig at the default 650 mm
+DEFAULT_LIGHTS: tuple[LightSpec, ...] = rig_lights("default", 650.0)
 
 
 def load_spec(path: str | os.PathLike) -> SceneSpec:

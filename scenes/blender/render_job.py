@@ -28,19 +28,23 @@ from typing import Any
 
 import numpy as np
 
+from facemanifold import appearance as ap
 from facemanifold.errors import FaceManifoldError, InputError
 from facemanifold.geometry import project
 from facemanifold.io.atomic import write_json
 from facemanifold.io.camera import write_camera
 from facemanifold.io.face_mesh import FaceMesh, write_face_mesh
-from facemanifold.io.groundtruth import Camera, GroundTruth, save_groundtruth
-from facemanifold.landmarks import EXPRESSIONS, IBUG68_INDICES, LANDMARK_NAMES, N_LANDMARKS
+from facemanifold.io.groundtruth import N_IBUG68, Camera, GroundTruth, save_groundtruth
+from facemanifold.landmarks import EXPRESSIONS, IBUG68_INDICES, LANDMARK_NAMES
 from facemanifold.scenespec import SceneSpec, load_spec, spec_summary
 from scenes.blender import conventions as cv
 
 #: The camera: at the world origin, looking along world +Y, up = world +Z (OpenCV R, t; mm).
 R_CAM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 T_CAM = np.zeros(3)
+
+#: rows of the 68 iBUG landmarks that are the 42 (facemanifold.landmarks order)
+SUBSET_42 = np.asarray(IBUG68_INDICES)
 
 QUALITY = {
     # samples, denoise, light bounces (max, diffuse, glossy), skin pore bump
@@ -56,6 +60,10 @@ QUALITY = {
     "eval": {"samples": 5, "denoise": False, "bounces": (4, 2, 2), "skin_bump": "analytic"},
 }
 MARKER_SAMPLES = 16
+#: key times of a motion-blurred frame f: f + shutter * (-1/2, -1/4, 0, 1/4, 1/2); Cycles'
+#: motion steps 3 samples the shutter at these same 2^(3-1) + 1 = 5 times
+SHUTTER_KEYS = (-0.5, -0.25, 0.0, 0.25, 0.5)
+MOTION_STEPS = 3
 # A landmark is visible unless something lies more than this far in front of it along the line
 # of sight: a corner tucked a millimetre into a lid crease still counts as seen.
 VISIBILITY_EPS_MM = 2.0
@@ -101,17 +109,22 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool, keep_frames: bool 
     r.pixel_aspect_x = r.pixel_aspect_y = 1.0
     r.fps = max(1, int(round(spec.fps)))
     r.fps_base = r.fps / spec.fps
-    r.use_motion_blur = False
+    r.use_motion_blur = spec.video.motion_blur > 0
+    if r.use_motion_blur:  # the shutter is centred on the frame: frame f's truth holds at time f
+        r.motion_blur_shutter = spec.video.motion_blur
+        r.motion_blur_position = "CENTER"
     r.use_persistent_data = True  # keep the synced scene between frames
     r.threads_mode = "FIXED"
     r.threads = max(1, os.cpu_count() or 1)
     r.image_settings.file_format = "PNG"
-    r.image_settings.color_mode = "RGB"
+    # a backdrop is composited behind the face's alpha (the camera sees no world there)
+    composited = spec.background.composited
+    r.image_settings.color_mode = "RGBA" if composited else "RGB"
     r.image_settings.color_depth = "8"
     # frames that only feed the video are deleted afterwards: store them uncompressed (the PNG
     # encoder runs on one thread after the render: ~0.02 s per 640x480 frame at level 15)
     r.image_settings.compression = 15 if keep_frames else 0
-    r.film_transparent = False
+    r.film_transparent = composited
     scene.frame_start, scene.frame_end = 0, spec.frames - 1
     c = scene.cycles
     c.device = "CPU"
@@ -206,7 +219,8 @@ def setup_lights(scene, spec: SceneSpec) -> list[dict]:
         M[:3, 3] = pos
         ob.matrix_world = Matrix(M.tolist())
         scene.collection.objects.link(ob)
-        used.append({"type": ls.type, "position_mm": pos_cam.tolist(), "power": power})
+        used.append({"type": ls.type, "position_mm": pos_cam.tolist(), "power": power,
+                     "size_mm": ls.size_mm, "color": list(ls.color)})
     return used
 
 
@@ -262,9 +276,10 @@ def setup_occluder(scene, spec: SceneSpec):
 
 
 def setup_markers(scene, radius_mm: float):
+    """Test mode: one emissive sphere per iBUG-68 landmark."""
     mat = _emission_material("marker", (1.0, 1.0, 1.0), 1.0)
     markers = []
-    for k in range(N_LANDMARKS):
+    for k in range(N_IBUG68):
         ob = _primitive(f"marker_{k:02d}", "ellipsoid", [2 * radius_mm * cv.M_PER_MM] * 3, (16, 8))
         ob.data.materials.append(mat)
         scene.collection.objects.link(ob)
@@ -460,15 +475,33 @@ def visibility_raycast(scene, depsgraph, X_world_m: np.ndarray, cam_pos_m: np.nd
     return vis
 
 
-def _skin_world_landmarks_m(rig, depsgraph) -> np.ndarray:
-    """Landmarks straight from the evaluated skin mesh and its matrix_world (self-check)."""
+def _skin_world_landmarks_m(rig, depsgraph, idx: np.ndarray) -> np.ndarray:
+    """Skin vertices ``idx`` straight from the evaluated skin mesh and its matrix_world
+    (self-check), world m."""
     ob = rig.skin.evaluated_get(depsgraph)
     me = ob.data  # the evaluated mesh (to_mesh() would copy it: ~10 ms)
     buf = np.empty(len(me.vertices) * 3, np.float32)
     me.attributes["position"].data.foreach_get("vector", buf)
-    co = buf.reshape(-1, 3)[np.asarray(rig.landmark_vertex_indices)].astype(float)
+    co = buf.reshape(-1, 3)[idx].astype(float)
     M = np.array(ob.matrix_world)
     return co @ M[:3, :3].T + M[:3, 3]
+
+
+def skin_points_head_mm(rig, depsgraph, idx: np.ndarray) -> np.ndarray:
+    """(n, 3) evaluated skin vertices ``idx``, head frame mm: ``FaceRig.landmarks_head_mm``'s
+    arithmetic for any vertex list (the 68 iBUG vertices; the 42 are rows of them)."""
+    from scenes.blender.face_rig import head_mm_from_local_m
+
+    ob = rig.skin.evaluated_get(depsgraph)
+    me = ob.data
+    n = len(me.vertices)
+    buf = getattr(rig, "_buf68", None)
+    if buf is None or buf.shape[0] != 3 * n:
+        buf = rig._buf68 = np.empty(3 * n, dtype=np.float32)
+    rig._read_positions(me, buf)
+    co = buf.reshape(-1, 3)[idx].astype(np.float64)
+    M = rig._local_to_root(ob)
+    return head_mm_from_local_m(co @ M[:3, :3].T + M[:3, 3])
 
 
 # --------------------------------------------------------------------------- border render
@@ -525,7 +558,7 @@ def set_border(scene, rect) -> None:
 
 def render_background(scene, objects, path: Path) -> np.ndarray:
     """(H, W, 3) uint8 BGR frame of the scene without ``objects`` (the world as every frame shows
-    it where no geometry is)."""
+    it where no geometry is; (H, W, 4) BGRA, transparent, when a backdrop is composited)."""
     import bpy
     import cv2
 
@@ -536,7 +569,7 @@ def render_background(scene, objects, path: Path) -> np.ndarray:
     try:
         scene.render.filepath = str(path)
         bpy.ops.render.render(write_still=True)
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     finally:
         for ob, was in hidden:
             ob.hide_render = was
@@ -554,17 +587,39 @@ def _only_these_render(scene, objects) -> bool:
                if ob.type not in ("CAMERA", "LIGHT", "ARMATURE", "EMPTY") and not ob.hide_render)
 
 
-def composite_border(path: Path, background: np.ndarray, rect, compression: int) -> None:
-    """Replace everything outside ``rect`` in the PNG at ``path`` by ``background``."""
+@dataclass
+class FrameFinish:
+    """What each rendered frame gets after Cycles, in this order: the border render pasted
+    onto ``base`` (the once-rendered background frame; None: full frames), the render's alpha
+    over ``backdrop`` ((H, W, 3) BGR; None: the world is the background), seeded sensor noise
+    of ``noise_sigma`` grey levels (0: none)."""
+
+    base: np.ndarray | None = None
+    backdrop: np.ndarray | None = None
+    noise_sigma: float = 0.0
+    seed: int = 0
+    compression: int = 0  # PNG level of a rewritten frame
+
+
+def finish_frame(path: Path, finish: FrameFinish, rect, frame: int) -> None:
+    """Apply ``finish`` to the rendered PNG at ``path`` (``rect``: the border, or None)."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None or img.shape != background.shape:
-        raise RuntimeError(f"border render {path}: cannot read it back")
-    c0, c1, r0, r1 = rect
-    out = background.copy()
-    out[r0:r1 + 1, c0:c1 + 1] = img[r0:r1 + 1, c0:c1 + 1]
-    if not cv2.imwrite(str(path), out, [cv2.IMWRITE_PNG_COMPRESSION, compression]):
+    if rect is None and finish.backdrop is None and finish.noise_sigma <= 0:
+        return
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    ref = finish.base if finish.base is not None else finish.backdrop
+    if img is None or (ref is not None and img.shape[:2] != ref.shape[:2]):
+        raise RuntimeError(f"rendered frame {path}: cannot read it back")
+    if rect is not None:
+        c0, c1, r0, r1 = rect
+        out = finish.base.copy()
+        out[r0:r1 + 1, c0:c1 + 1] = img[r0:r1 + 1, c0:c1 + 1]
+        img = out
+    if finish.backdrop is not None:
+        img = ap.alpha_over(img, finish.backdrop)
+    img = ap.sensor_noise(img, finish.noise_sigma, finish.seed, frame)
+    if not cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, finish.compression]):
         raise RuntimeError(f"cannot write {path}")
 
 
@@ -581,8 +636,9 @@ class JobScene:
     cam_pos_m: np.ndarray  # (3,) camera position, Blender world (m)
     lights: list[dict]  # the lights used, for render.json
     occluder: Any  # the occluder object or None
-    markers: list  # test-mode landmark markers (empty unless --markers)
+    markers: list  # test-mode markers at the 68 landmarks (empty unless --markers)
     occluders: OccluderGeometry  # everything that can hide a landmark
+    idx68: np.ndarray  # (68,) skin vertex of each iBUG-68 landmark (the 42 are rows IBUG68_INDICES)
 
     @property
     def moving(self) -> list:
@@ -592,13 +648,26 @@ class JobScene:
 
 @dataclass
 class FrameTruth:
-    """One frame's ground truth: landmarks (n, 3) in the head and camera frames (mm), their
-    visibility (n,), and the camera-frame vertices (V, 3) of every occluding mesh."""
+    """One frame's ground truth: the 68 iBUG landmarks (68, 3) in the head and camera frames
+    (mm), their visibility (68,), and the camera-frame vertices (V, 3) of every occluding
+    mesh. ``head``, ``camera``, ``visible``: the 42 (rows ``IBUG68_INDICES``)."""
 
-    head: np.ndarray
-    camera: np.ndarray
-    visible: np.ndarray
+    head68: np.ndarray
+    camera68: np.ndarray
+    visible68: np.ndarray
     verts_cam: np.ndarray
+
+    @property
+    def head(self) -> np.ndarray:
+        return self.head68[SUBSET_42]
+
+    @property
+    def camera(self) -> np.ndarray:
+        return self.camera68[SUBSET_42]
+
+    @property
+    def visible(self) -> np.ndarray:
+        return self.visible68[SUBSET_42]
 
 
 def set_up_scene(spec: SceneSpec, *, markers: bool, marker_radius_mm: float,
@@ -621,9 +690,25 @@ def set_up_scene(spec: SceneSpec, *, markers: bool, marker_radius_mm: float,
     if markers:  # only the markers render: face and occluder hidden (they still occlude rays)
         for ob in list(rig.objects) + ([occluder] if occluder is not None else []):
             ob.hide_render = True
+    idx68 = np.asarray(getattr(rig, "lm68_vertex_indices", ()), dtype=np.int64)
+    if idx68.shape != (N_IBUG68,) or not np.array_equal(idx68[SUBSET_42], rig.landmark_vertex_indices):
+        raise RuntimeError("face rig: its 68 iBUG vertices must hold the 42 landmark vertices "
+                           "as rows IBUG68_INDICES")
+    if spec.video.motion_blur > 0:
+        import bpy
+
+        # motion keys: linear between the shutter times, the root's rotation as XYZ Euler
+        # angles kept continuous from key to key (key_motion)
+        bpy.context.preferences.edit.keyframe_new_interpolation_type = "LINEAR"
+        rig.root.rotation_mode = "XYZ"
+        for ob in [*rig.objects, occluder, *marker_obs]:
+            if ob is not None:
+                ob.cycles.use_motion_blur = True
+                ob.cycles.use_deform_motion = True
+                ob.cycles.motion_steps = MOTION_STEPS
     return JobScene(scene=scene, rig=rig, K=K, cam_pos_m=np.array(cam.matrix_world.translation),
                     lights=lights, occluder=occluder, markers=marker_obs,
-                    occluders=OccluderGeometry(list(rig.objects) + [occluder]))
+                    occluders=OccluderGeometry(list(rig.objects) + [occluder]), idx68=idx68)
 
 
 def neutral_shape(js: JobScene, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -652,12 +737,12 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
         js.occluder.location = cv.camera_to_world_m(occluder_mm[None], R_CAM, T_CAM)[0].tolist()
     js.scene.frame_current = f
     depsgraph = bpy.context.evaluated_depsgraph_get()  # evaluates drivers / shape keys
-    X_head = np.asarray(rig.landmarks_head_mm(depsgraph), dtype=float)
+    X_head = skin_points_head_mm(rig, depsgraph, js.idx68)  # (68, 3)
     X_cam = X_head @ R.T + t
     X_world = cv.camera_to_world_m(X_cam, R_CAM, T_CAM)
     self_check_mm = 0.0
     if cross_check:  # the rig must agree with the pose we wrote
-        direct = _skin_world_landmarks_m(rig, depsgraph)
+        direct = _skin_world_landmarks_m(rig, depsgraph, js.idx68)
         self_check_mm = float(np.abs(direct - X_world).max() / cv.M_PER_MM)
         if self_check_mm > 0.05:
             raise RuntimeError(f"frame {f}: landmarks_head_mm() disagrees with the evaluated skin "
@@ -673,7 +758,47 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
         ref = visibility_raycast(js.scene, depsgraph, X_world, js.cam_pos_m,
                                  {m.name for m in js.markers})
         disagree = int(np.sum(ref != vis))
-    return FrameTruth(head=X_head, camera=X_cam, visible=vis, verts_cam=V_occ), self_check_mm, disagree
+    return (FrameTruth(head68=X_head, camera68=X_cam, visible68=vis, verts_cam=V_occ),
+            self_check_mm, disagree)
+
+
+def key_motion(js: JobScene, spec: SceneSpec, f: int) -> None:
+    """Motion blur: key the face root, its activations, the occluder and (test mode) the
+    markers at the shutter times around frame ``f`` (``SHUTTER_KEYS`` x the shutter, the
+    spec's own smoothstep values there, linear in between), replacing the previous frame's
+    keys. Cycles samples the scene at these times; frame ``f`` itself is a key, so its
+    ground truth is the pose the shutter is centred on."""
+    import bpy
+    from mathutils import Matrix
+
+    times = f + spec.video.motion_blur * np.asarray(SHUTTER_KEYS)
+    R, t, _ = spec.head_pose(times)
+    act = spec.activations(times)
+    occ = spec.occluder_positions_mm(times)
+    rig = js.rig
+    for ob in (rig.root, js.occluder, *js.markers):
+        if ob is not None:
+            ob.animation_data_clear()
+    marker_world = []
+    for k in range(len(times) if js.markers else 0):  # the markers follow the skin
+        rig.root.matrix_world = _root_matrix(R[k], t[k])
+        rig.set_activations({e: float(act[k, i]) for i, e in enumerate(EXPRESSIONS)})
+        X = skin_points_head_mm(rig, bpy.context.evaluated_depsgraph_get(), js.idx68)
+        marker_world.append(cv.camera_to_world_m(X @ R[k].T + t[k], R_CAM, T_CAM))
+    euler = None
+    for k, tau in enumerate(times):
+        loc, quat, _ = Matrix(cv.root_matrix_world(R[k], t[k], R_CAM, T_CAM).tolist()).decompose()
+        euler = quat.to_euler("XYZ") if euler is None else quat.to_euler("XYZ", euler)
+        rig.root.location, rig.root.rotation_euler = loc, euler
+        rig.root.keyframe_insert("location", frame=tau)
+        rig.root.keyframe_insert("rotation_euler", frame=tau)
+        rig.insert_keyframes(tau, {e: float(act[k, i]) for i, e in enumerate(EXPRESSIONS)})
+        if js.occluder is not None:
+            js.occluder.location = cv.camera_to_world_m(occ[k][None], R_CAM, T_CAM)[0].tolist()
+            js.occluder.keyframe_insert("location", frame=tau)
+        for m, p in zip(js.markers, marker_world[k] if marker_world else ()):
+            m.location = p.tolist()
+            m.keyframe_insert("location", frame=tau)
 
 
 def _root_matrix(R: np.ndarray, t: np.ndarray):
@@ -682,23 +807,23 @@ def _root_matrix(R: np.ndarray, t: np.ndarray):
     return Matrix(cv.root_matrix_world(R, t, R_CAM, T_CAM).tolist())
 
 
-def render_frame(js: JobScene, path: Path, verts_cam: np.ndarray, background: np.ndarray | None,
-                 compression: int) -> int:
-    """Render the posed frame to the PNG ``path``: only the border around ``verts_cam`` (V, 3)
-    composited onto ``background`` when there is one, else the full frame. Returns the
-    number of pixels path traced."""
+def render_frame(js: JobScene, path: Path, verts_cam: np.ndarray, finish: FrameFinish,
+                 f: int) -> int:
+    """Render the posed frame ``f`` to the PNG ``path``: only the border around ``verts_cam``
+    (V, 3) when ``finish`` has a background frame, else the full frame; then finish it
+    (``finish_frame``). Returns the number of pixels path traced."""
     import bpy
 
     scene = js.scene
     W, H = scene.render.resolution_x, scene.render.resolution_y
-    rect = border_rect(verts_cam, js.K, W, H) if background is not None else None
-    if background is not None:
+    rect = border_rect(verts_cam, js.K, W, H) if finish.base is not None else None
+    if finish.base is not None:
         set_border(scene, rect)
     scene.render.filepath = str(path)
     bpy.ops.render.render(write_still=True)
+    finish_frame(path, finish, rect, f)
     if rect is None:
         return W * H
-    composite_border(path, background, rect, compression)
     return (rect[1] - rect[0] + 1) * (rect[3] - rect[2] + 1)
 
 
@@ -710,6 +835,7 @@ def ground_truth(spec: SceneSpec, js: JobScene, neutral: np.ndarray, truths: lis
     n_frames = len(truths)
     R_all, t_all, eul_all = head_pose
     lm68 = getattr(js.rig, "lm68_vertex_indices", None)
+    lm68_2d = np.stack([project(tr.camera68, js.K) for tr in truths])
     return GroundTruth(
         image_size=(spec.camera.width, spec.camera.height),
         fps=spec.fps,
@@ -719,7 +845,7 @@ def ground_truth(spec: SceneSpec, js: JobScene, neutral: np.ndarray, truths: lis
         expressions=list(EXPRESSIONS),
         neutral_shape=neutral,
         frame_index=np.arange(n_frames),
-        landmarks_2d=np.stack([project(tr.camera, js.K) for tr in truths]),
+        landmarks_2d=lm68_2d[:, SUBSET_42],
         landmarks_3d_camera=np.stack([tr.camera for tr in truths]),
         landmarks_3d_head=np.stack([tr.head for tr in truths]),
         visible=np.stack([tr.visible for tr in truths]),
@@ -727,6 +853,10 @@ def ground_truth(spec: SceneSpec, js: JobScene, neutral: np.ndarray, truths: lis
         head_t=t_all[:n_frames],
         euler_deg=eul_all[:n_frames],
         activations=activations[:n_frames],
+        landmarks68_2d=lm68_2d,
+        landmarks68_3d_camera=np.stack([tr.camera68 for tr in truths]),
+        landmarks68_3d_head=np.stack([tr.head68 for tr in truths]),
+        visible68=np.stack([tr.visible68 for tr in truths]),
         extra={
             "world_frame": "Blender world in mm: X right, Y forward (depth), Z up; "
                            "camera at the origin looking along +Y",
@@ -766,7 +896,7 @@ def write_video_and_sheet(out: Path, spec: SceneSpec, gt: GroundTruth, frames_di
 
         t0 = time.perf_counter()
         pngs = [frames_dir / f"{f:05d}.png" for f in range(gt.n_frames)]
-        write_video(out / "video.mp4", pngs, spec.fps)
+        write_video(out / "video.mp4", pngs, spec.fps, crf=spec.video.crf)
         t_video = time.perf_counter() - t0
         images = [cv2.imread(str(pngs[f])) for f in picks]
     else:
@@ -794,10 +924,9 @@ class LoopStats:
 
 
 def run_frames(js: JobScene, spec: SceneSpec, n_frames: int, frames_dir: Path | None,
-               background: np.ndarray | None, compression: int
-               ) -> tuple[list[FrameTruth], LoopStats]:
-    """Per frame: pose the scene, read its ground truth and, with a ``frames_dir``, render
-    it to ``frames_dir/NNNNN.png``."""
+               finish: FrameFinish) -> tuple[list[FrameTruth], LoopStats]:
+    """Per frame: pose the scene (with motion blur: key the shutter's motion), read its
+    ground truth and, with a ``frames_dir``, render it to ``frames_dir/NNNNN.png``."""
     R_all, t_all, _ = spec.head_pose()
     act_all = spec.activations()
     occ_all = spec.occluder_positions_mm()
@@ -806,6 +935,8 @@ def run_frames(js: JobScene, spec: SceneSpec, n_frames: int, frames_dir: Path | 
     c_loop = time.process_time()  # (process_time is slow with Blender's threads: not per frame)
     for f in range(n_frames):
         t0 = time.perf_counter()
+        if spec.video.motion_blur > 0:
+            key_motion(js, spec, f)
         truth, check_mm, disagree = frame_ground_truth(
             js, f, R_all[f], t_all[f], act_all[f], occ_all[f] if js.occluder is not None else None,
             cross_check=f == 0 or f == n_frames - 1)
@@ -817,7 +948,7 @@ def run_frames(js: JobScene, spec: SceneSpec, n_frames: int, frames_dir: Path | 
         if frames_dir is not None:
             c1 = time.process_time()
             st.rendered_px += render_frame(js, frames_dir / f"{f:05d}.png", truth.verts_cam,
-                                           background, compression)
+                                           finish, f)
             st.render_frames_s.append(time.perf_counter() - t1)
             st.render_frames_cpu_s.append(time.process_time() - c1)
             st.render_s += st.render_frames_s[-1]
@@ -844,6 +975,7 @@ def render_info(args, spec: SceneSpec, js: JobScene, n_frames: int, st: LoopStat
         "skin_bump": None if args.markers else QUALITY[spec.quality]["skin_bump"],
         "threads": int(js.scene.render.threads),
         "lights": js.lights,
+        "appearance": appearance_info(spec, js, markers=bool(args.markers)),
         "bpy_version": bpy.app.version_string,
         "timings_s": {
             "setup": t_setup,
@@ -867,6 +999,30 @@ def render_info(args, spec: SceneSpec, js: JobScene, n_frames: int, st: LoopStat
     }
 
 
+def appearance_info(spec: SceneSpec, js: JobScene, *, markers: bool) -> dict:
+    """What the frames were rendered with (render.json ``appearance``): camera, lighting
+    (rig and the lights as placed, jitter included), background, video."""
+    from facemanifold.io.video import X264_PRESET
+
+    cam, bg, vid = spec.camera, spec.background, spec.video
+    return {
+        "camera": {"resolution": [cam.width, cam.height], "f_px": cam.f_px,
+                   "focal_mm": cam.lens_mm, "sensor_width_mm": cam.sensor_width_mm,
+                   "distance_mm": cam.distance_mm},
+        "lighting": {"rig": spec.lighting.rig, "jitter": spec.lighting.jitter,
+                     "lights": [] if markers else js.lights},
+        "background": {"kind": bg.kind, "composited": bg.composited,
+                       "world_color": list(spec.world.color), "world_strength": spec.world.strength,
+                       "color": None if bg.color is None else list(bg.color),
+                       "colors": None if bg.colors is None else [list(c) for c in bg.colors],
+                       "angle_deg": bg.angle_deg, "texture_seed": bg.texture_seed,
+                       "image": None if bg.image is None else str(bg.image), "blur_px": bg.blur_px},
+        "video": {"codec": "h264", "pix_fmt": "yuv420p", "crf": vid.crf, "preset": X264_PRESET,
+                  "noise_sigma": 0.0 if markers else vid.noise_sigma,
+                  "motion_blur": vid.motion_blur, "motion_blur_position": "center"},
+    }
+
+
 def run_job(args) -> None:
     """Set up the scene, run the frames (ground truth, rendering), then write the outputs
     into ``args.out`` (module docstring)."""
@@ -881,20 +1037,24 @@ def run_job(args) -> None:
     R_all, t_all, eul_all = spec.head_pose()
     neutral = neutral_shape(js, R_all[0], t_all[0])
     frames_dir = None if args.gt_only else out / "frames"
-    background = None
+    finish = FrameFinish(noise_sigma=0.0 if args.markers else spec.video.noise_sigma,
+                         seed=spec.seed, compression=1 if args.frames_png else 0)
     if frames_dir is not None:
         frames_dir.mkdir(exist_ok=True)
-        if not args.markers and not args.full_frames and _only_these_render(js.scene, js.moving):
-            background = render_background(js.scene, js.moving, frames_dir / "background.png")
-    truths, stats = run_frames(js, spec, n_frames, frames_dir, background,
-                               1 if args.frames_png else 0)
+        finish.backdrop = spec.background.backdrop(spec.camera.width, spec.camera.height)
+        # the border render needs a background that is the same in every frame: no motion
+        # blur (the geometry's extent over the shutter is not the frame's)
+        if (not args.markers and not args.full_frames and spec.video.motion_blur == 0
+                and _only_these_render(js.scene, js.moving)):
+            finish.base = render_background(js.scene, js.moving, frames_dir / "background.png")
+    truths, stats = run_frames(js, spec, n_frames, frames_dir, finish)
     gt = ground_truth(spec, js, neutral, truths, (R_all, t_all, eul_all), spec.activations(),
                       markers=args.markers)
     save_groundtruth(out / "groundtruth.json", gt)
     write_mesh_and_camera(out, spec, js)
     t_video = write_video_and_sheet(out, spec, gt, frames_dir, keep_frames=bool(args.frames_png))
     write_json(out / "render.json", render_info(
-        args, spec, js, n_frames, stats, border_render=background is not None, t_setup=t_setup,
+        args, spec, js, n_frames, stats, border_render=finish.base is not None, t_setup=t_setup,
         t_video=t_video, t_start=t_start))
 
 

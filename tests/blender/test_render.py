@@ -14,12 +14,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from _render_fixtures import marker_centroids, marker_errors
 
 from facemanifold.errors import InputError
 from facemanifold.geometry import euler_to_rotation
 from facemanifold.io.groundtruth import load_groundtruth
 from facemanifold.io.video import read_video
-from facemanifold.landmarks import EXPRESSIONS, LANDMARK_NAMES, N_LANDMARKS
+from facemanifold.landmarks import EXPRESSIONS, IBUG68_INDICES, LANDMARK_NAMES, N_LANDMARKS
 from facemanifold.render import RenderError, render_scene
 from facemanifold.scenespec import load_spec
 from scenes.blender import conventions as cv
@@ -95,6 +96,22 @@ def test_quick_render_writes_consistent_groundtruth(quick):
     np.testing.assert_allclose(gt.landmarks_3d_head[0], gt.neutral_shape, atol=1e-4)
     assert np.abs(gt.landmarks_3d_head[-1] - gt.neutral_shape).max() > 0.5
     assert gt.visible[0].sum() >= 38  # nearly frontal: (almost) everything visible
+    # all 68 iBUG points: the 42 are their rows IBUG68_INDICES, exactly; the same exactness
+    assert gt.has_ibug68 and gt.landmarks68_2d.shape == (F, 68, 2) and gt.visible68.shape == (F, 68)
+    sub = list(IBUG68_INDICES)
+    np.testing.assert_array_equal(gt.landmarks68_2d[:, sub], gt.landmarks_2d)
+    np.testing.assert_array_equal(gt.landmarks68_3d_camera[:, sub], gt.landmarks_3d_camera)
+    np.testing.assert_array_equal(gt.landmarks68_3d_head[:, sub], gt.landmarks_3d_head)
+    np.testing.assert_array_equal(gt.visible68[:, sub], gt.visible)
+    Xc68 = np.einsum("fij,flj->fli", gt.head_R, gt.landmarks68_3d_head) + gt.head_t[:, None]
+    np.testing.assert_allclose(gt.landmarks68_3d_camera, Xc68, atol=3e-4)
+    uvw = gt.landmarks68_3d_camera @ gt.camera.K.T
+    np.testing.assert_allclose(gt.landmarks68_2d, uvw[..., :2] / uvw[..., 2:], atol=1e-5)
+    assert gt.visible68[0].sum() >= 60
+    # the jaw line (iBUG 0-16) spans the face below the eyes; the inner lips sit inside the outer
+    jaw = gt.landmarks68_2d[0, :17]
+    assert np.ptp(jaw[:, 0]) > 1.5 * np.ptp(gt.landmarks68_2d[0, 36:48, 0])
+    assert jaw[8, 1] > gt.landmarks68_2d[0, 57, 1] > gt.landmarks68_2d[0, 66, 1]
     # face.ply: neutral mesh in head mm with the landmark vertices recorded
     import trimesh
 
@@ -102,6 +119,9 @@ def test_quick_render_writes_consistent_groundtruth(quick):
     idx = np.asarray(gt.extra["face_landmark_vertices"])
     assert idx.shape == (L,)
     np.testing.assert_allclose(np.asarray(mesh.vertices)[idx], gt.neutral_shape, atol=0.05)
+    idx68 = np.asarray(gt.extra["face_ibug68_vertices"])
+    assert idx68.shape == (68,) and np.array_equal(idx68[sub], idx)
+    np.testing.assert_allclose(np.asarray(mesh.vertices)[idx68], gt.landmarks68_3d_head[0], atol=0.6)
     header = (out / "face.ply").read_bytes()[:4000].split(b"end_header")[0].decode("ascii")
     assert "landmark_vertex_indices " + " ".join(map(str, idx)) in header
     lab = np.asarray(mesh.metadata["_ply_raw"]["vertex"]["data"]["landmark"]).ravel()
@@ -109,6 +129,11 @@ def test_quick_render_writes_consistent_groundtruth(quick):
     # video and render.json
     frames, info = read_video(out / "video.mp4")
     assert frames.shape == (F, 240, 320, 3) and info.n_frames == F
+    import av
+
+    with av.open(str(out / "video.mp4")) as c:  # H.264, every frame
+        assert c.streams.video[0].codec_context.name == "h264"
+        assert sum(1 for _ in c.decode(video=0)) == F
     assert frames.mean() > 5  # not black
     meta = json.loads((out / "render.json").read_text())
     assert meta["quality"] == "preview" and meta["seed"] == spec.seed and meta["bpy_version"].startswith("5.0")
@@ -128,7 +153,8 @@ def test_gt_only_is_identical_to_the_render_and_deterministic(quick, tmp_path):
 
 @pytest.mark.blender
 def test_rendered_markers_land_on_groundtruth_pixels(blender_home, tmp_path):
-    """Emissive spheres at the landmarks (face hidden): centroids within 0.25 px of landmarks_2d."""
+    """Emissive spheres at the 68 landmarks (face hidden): centroids within 0.25 px of
+    landmarks68_2d (the 42's landmarks_2d are rows of it)."""
     spec = _spec(tmp_path, "markers", """
         frames = 2
         [camera]
@@ -153,23 +179,14 @@ def test_rendered_markers_land_on_groundtruth_pixels(blender_home, tmp_path):
     gt = load_groundtruth(out)
     checked = 0
     for f in range(gt.n_frames):
-        img = cv2.imread(str(out / "frames" / f"{f:05d}.png"), cv2.IMREAD_GRAYSCALE).astype(float) / 255
-        n, lab = cv2.connectedComponents((img > 0.02).astype(np.uint8), connectivity=8)
-        cents = []
-        for k in range(1, n):
-            ys, xs = np.nonzero(lab == k)
-            w = img[ys, xs]
-            cents.append((np.sum(xs * w) / w.sum(), np.sum(ys * w) / w.sum()))
-        cents = np.array(cents)
-        P = gt.landmarks_2d[f]
-        D = np.linalg.norm(P[:, None] - P[None], axis=2)
-        np.fill_diagonal(D, np.inf)
-        isolated = D.min(axis=1) > 6.0  # markers ~3 px wide: blobs closer than this merge
-        assert isolated.sum() >= 25
-        err = np.linalg.norm(cents[None] - P[isolated][:, None], axis=2).min(axis=1)
+        cents, _ = marker_centroids(out / "frames" / f"{f:05d}.png")
+        assert len(cents) >= 40
+        # markers ~3 px wide: blobs closer than 6 px merge
+        err = marker_errors(gt.landmarks68_2d[f], cents, min_gap_px=6.0)
+        assert len(err) >= 35
         assert err.max() < 0.25, f"frame {f}: marker centroid off by {err.max():.3f} px"
-        checked += isolated.sum()
-    assert checked >= 50
+        checked += len(err)
+    assert checked >= 70
 
 
 @pytest.mark.blender
@@ -212,17 +229,24 @@ def test_visibility_self_occlusion_and_occluder(blender_home, tmp_path):
 
 
 @pytest.mark.blender
-def test_border_render_is_identical_to_full_frames(blender_home, tmp_path):
+@pytest.mark.parametrize("background", ["world", "image"])
+def test_border_render_is_identical_to_full_frames(blender_home, tmp_path, background):
     """Path tracing only a rectangle around the geometry, composited onto the once-rendered
     world, gives the full render's pixels exactly (head motion, an occluder entering, partly
-    off-screen and close to the camera)."""
+    off-screen and close to the camera), with the world as background and with a backdrop
+    image composited behind the render's alpha (what every backdrop kind shares)."""
     import cv2
 
+    backdrop = ""
+    if background == "image":
+        rng = np.random.default_rng(0)
+        cv2.imwrite(str(tmp_path / "room.png"), rng.integers(0, 255, (90, 200, 3), np.uint8))
+        backdrop = '[background]\nkind = "texture"\nimage = "room.png"\nblur_px = 1.5\n'
     spec = _spec(tmp_path, "border", """
         frames = 4
         seed = 3
         [camera]
-        resolution = [160, 120]
+        resolution = [320, 240]
         [[pose]]
         frame = 0
         [[pose]]
@@ -242,7 +266,7 @@ def test_border_render_is_identical_to_full_frames(blender_home, tmp_path):
         [[occluder.keys]]
         frame = 3
         position_mm = [-95, 40, 150]
-        """)
+        """ + backdrop)
     runs = {}
     for name, full in (("border", False), ("full", True)):
         res = render_scene(spec, tmp_path / name, frames_png=True, full_frames=full, progress=False)
@@ -252,8 +276,12 @@ def test_border_render_is_identical_to_full_frames(blender_home, tmp_path):
     for f in range(4):
         a = cv2.imread(str(tmp_path / "border" / "frames" / f"{f:05d}.png"))
         b = cv2.imread(str(tmp_path / "full" / "frames" / f"{f:05d}.png"))
-        assert a is not None and a.shape == (120, 160, 3)
+        assert a is not None and a.shape == (240, 320, 3)
         np.testing.assert_array_equal(a, b, err_msg=f"frame {f}")
+    if background == "image":  # the backdrop shows where the face is not
+        bg = load_spec(spec).background.backdrop(320, 240)
+        np.testing.assert_array_equal(a[:40, :40], bg[:40, :40])
+        assert runs["border"]["appearance"]["background"]["image"].endswith("room.png")
 
 
 def _write_imported_face(folder: Path, quick_out: Path, texture: str | None = None,
@@ -270,7 +298,7 @@ def _write_imported_face(folder: Path, quick_out: Path, texture: str | None = No
     tex = f'texture = "{texture}"\n' if texture else ""
     return _spec(folder, "imported",
                  f'frames = 3\n[face]\nasset = "imported"\nmesh = "face.ply"\nlandmarks = "lm.json"\n{tex}'
-                 "[camera]\nresolution = [160, 120]\n[[pose]]\nframe = 1\nyaw = 10\n"
+                 "[camera]\nresolution = [320, 240]\n[[pose]]\nframe = 1\nyaw = 10\n"
                  "[[expressions]]\nframe = 0\n[[expressions]]\nframe = 2\nsurprise = 1\n")
 
 
