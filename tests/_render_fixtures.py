@@ -38,13 +38,18 @@ def marker_centroids(frame_png: Path, backdrop: np.ndarray | None = None,
     return np.array(cents).reshape(-1, 2), np.array(areas)
 
 
-def marker_errors(points_2d: np.ndarray, centroids: np.ndarray, min_gap_px: float) -> np.ndarray:
+def marker_errors(points_2d: np.ndarray, centroids: np.ndarray, min_gap_px: float,
+                  image_size: tuple[int, int] | None = None) -> np.ndarray:
     """For every landmark (n, 2) with no other within ``min_gap_px`` (blobs closer than that
-    merge): the distance (px) to the nearest marker centroid."""
+    merge) and, given the ``image_size`` (W, H), at least ``min_gap_px`` / 2 inside the frame
+    (a cut blob's centroid moves): the distance (px) to the nearest marker centroid."""
     P = np.asarray(points_2d, float)
     D = np.linalg.norm(P[:, None] - P[None], axis=2)
     np.fill_diagonal(D, np.inf)
     isolated = D.min(axis=1) > min_gap_px
+    if image_size is not None:
+        m = min_gap_px / 2
+        isolated &= np.all((P > m) & (P < np.asarray(image_size) - 1 - m), axis=1)
     if len(centroids) == 0:
         return np.full(int(isolated.sum()), np.inf)
     return np.linalg.norm(centroids[None] - P[isolated][:, None], axis=2).min(axis=1)

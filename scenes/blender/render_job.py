@@ -776,9 +776,11 @@ def key_motion(js: JobScene, spec: SceneSpec, f: int) -> None:
     act = spec.activations(times)
     occ = spec.occluder_positions_mm(times)
     rig = js.rig
-    for ob in (rig.root, js.occluder, *js.markers):
-        if ob is not None:
-            ob.animation_data_clear()
+    for ob in (rig.root, js.occluder, *js.markers):  # the previous frame's keys (not the
+        ad = None if ob is None else ob.animation_data  # rig's drivers, which live there too)
+        if ad is not None and ad.action is not None:
+            action, ad.action = ad.action, None
+            bpy.data.actions.remove(action)
     marker_world = []
     for k in range(len(times) if js.markers else 0):  # the markers follow the skin
         rig.root.matrix_world = _root_matrix(R[k], t[k])
