@@ -18,9 +18,9 @@ import numpy as np
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.io.atomic import atomic_temp_path
 
-#: x264 constant rate factor of written videos (0 = lossless luma/chroma planes, 51 = worst).
-#: 17 is visually lossless: ~+44 dB PSNR against the 8-bit frames on rendered faces (the
-#: 4:2:0 chroma subsampling costs more than the quantisation); see docs/tuning.md.
+#: x264 constant rate factor of written videos (0 = lossless YUV planes, 51 = worst). 17 is
+#: visually lossless: ~43 dB PSNR against the 8-bit frames of a 640x480 render, where 4:2:0
+#: chroma subsampling alone allows 48 dB (figures in docs/tuning.md).
 DEFAULT_CRF = 17
 #: x264 speed/size trade-off (the output depends on it; "medium" is x264's default)
 X264_PRESET = "medium"
