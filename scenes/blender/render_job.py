@@ -1068,7 +1068,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--gt-only", action="store_true")
     p.add_argument("--frames-png", action="store_true")
     p.add_argument("--markers", action="store_true",
-                   help="test mode: render only small emissive spheres at the landmarks")
+                   help="test mode: render only small emissive spheres at the 68 landmarks")
     p.add_argument("--marker-radius-mm", type=float, default=1.0)
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--full-frames", action="store_true",
