@@ -17,9 +17,8 @@ folders:
   most frontal, least expressive detected frame. Shares of pairs below / above dlib's
   same-person distance (facemanifold.targets.SAME_PERSON_DISTANCE).
 
-The 68-point truth: a frame's ``ibug68`` record in groundtruth.json where the file has one;
-otherwise the 42 tracked points at every frame, and all 68 on neutral frames (every
-activation 0), from face.ply's iBUG vertices posed by the frame's head pose (exact there).
+The 68-point truth: the frames' ``ibug68`` records in groundtruth.json; a render made
+before they existed gives only its 42 points (the others unknown, not scored).
 Frames are grouped into identities by groundtruth.json's ``identity`` record, or by render
 folder where there is none (imported faces, older renders).
 
@@ -40,7 +39,6 @@ import numpy as np
 
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.evaluation._common import pyplot, save_figure, write_csv, write_json
-from facemanifold.io.face_mesh import read_face_mesh
 from facemanifold.io.groundtruth import GroundTruth, load_groundtruth
 from facemanifold.io.video import iter_video
 from facemanifold.targets import SAME_PERSON_DISTANCE, target
@@ -62,27 +60,13 @@ TARGETS = ("peer_detection_dlib", "peer_detection_mediapipe", "peer_nme_ratio",
 
 # ----------------------------------------------------------------------------- truth
 def ibug68_truth(render_dir: str | os.PathLike, gt: GroundTruth | None = None) -> np.ndarray:
-    """(F, 68, 2) true iBUG-68 pixels of a render folder, NaN where unknown (see the module
-    docstring: the file's 68-point record, else the 42 points everywhere and all 68 on
-    neutral frames from face.ply). Raises FileFormatError."""
-    render_dir = Path(render_dir)
+    """(F, 68, 2) true iBUG-68 pixels of a render folder: groundtruth.json's 68-point record,
+    or (older renders) its 42 points with the other 26 NaN. Raises FileFormatError."""
     gt = gt if gt is not None else load_groundtruth(render_dir)
-    given = getattr(gt, "landmarks68_2d", None)
-    if given is not None:
-        return np.asarray(given, dtype=float)
+    if gt.landmarks68_2d is not None:
+        return np.asarray(gt.landmarks68_2d, dtype=float)
     T = np.full((gt.n_frames, 68, 2), np.nan)
     T[:, list(gt.ibug68)] = gt.landmarks_2d
-    neutral = gt.activations.max(axis=1) <= NEUTRAL_MAX_ACTIVATION
-    ply = render_dir / "face.ply"
-    if neutral.any() and ply.is_file():
-        mesh = read_face_mesh(ply)
-        if mesh.ibug68_vertices is not None:
-            V = np.asarray(mesh.vertices, float)[mesh.ibug68_vertices]  # (68, 3) head frame
-            Xc = np.einsum("fij,nj->fni", gt.head_R[neutral], V) + gt.head_t[neutral][:, None]
-            uvw = Xc @ gt.camera.K.T
-            P = uvw[..., :2] / uvw[..., 2:3]
-            P[:, list(gt.ibug68)] = gt.landmarks_2d[neutral]  # the file's values where it has them
-            T[neutral] = P
     return T
 
 

@@ -37,17 +37,16 @@ def test_evaluate_faces_on_two_render_folders(peer_renders, photos, tmp_path):  
     assert doc["identities"] == 2  # no identity record: one per folder
     n_frames = 3 + 4
     eul = np.concatenate([load_groundtruth(d).euler_deg for d in dirs])
-    act = np.concatenate([load_groundtruth(d).activations.max(axis=1) for d in dirs])
     frontal = (np.abs(eul[:, :2]) <= 10).all(axis=1)
     assert frontal[:3].all() and 0 < frontal.sum() < n_frames
     for name, p in doc["peers"].items():
         assert p["frames"] == n_frames and 0 <= p["detected"] <= n_frames
         assert p["frontal_frames"] == frontal.sum() and p["detection_rate_frontal"] is not None
-        # NME on the frontal frames with all the truth it needs (neutral) that the peer found
+        # NME on the frontal frames the peer found (the renders carry all 68 points per frame)
+        assert all(load_groundtruth(d).has_ibug68 for d in dirs)
         rows = [r for r in frames if r["peer"] == name]
-        scored = [r for r in rows if r["frontal"] == "1" and r["detected"] == "1"
-                  and float(r["max_activation"]) == 0]
-        assert p["nme_renders"]["n"] == len(scored) <= (frontal & (act == 0)).sum()
+        scored = [r for r in rows if r["frontal"] == "1" and r["detected"] == "1"]
+        assert p["nme_renders"]["n"] == len(scored) <= frontal.sum()
         assert p["nme_renders"]["mean"] == pytest.approx(np.mean([float(r["nme"]) for r in scored]),
                                                          rel=1e-5)
         assert 0 < p["nme_renders"]["mean"] < 0.3
@@ -109,30 +108,18 @@ def test_identity_record_groups_folders_and_the_cli(peer_renders, tmp_path, caps
 
 
 @pytest.mark.blender
-def test_ibug68_truth_poses_the_face_mesh_exactly(peer_renders):  # noqa: F811
-    """Neutral frames: face.ply's iBUG vertices posed by the head pose land on the file's 42
-    points; frames with an expression have only the 42; a 68-point record wins."""
-    for name in ("front", "moves"):
-        d = peer_renders[name]
-        gt = load_groundtruth(d)
-        T = ibug68_truth(d, gt)
-        np.testing.assert_allclose(T[:, gt.ibug68], gt.landmarks_2d, atol=1e-9)
-        neutral = gt.activations.max(axis=1) == 0
-        assert np.isfinite(T[neutral]).all()
-        assert np.isnan(T[~neutral]).any(axis=(1, 2)).all()
-        assert np.isfinite(T[~neutral][:, gt.ibug68]).all()
-    from facemanifold.io.face_mesh import read_face_mesh
-
-    mesh = read_face_mesh(d / "face.ply")
-    f = int(np.flatnonzero(neutral)[0])
-    Xc = gt.head_R[f] @ mesh.vertices[mesh.ibug68_vertices].T + gt.head_t[f][:, None]
-    uv = (gt.camera.K @ Xc).T
-    proj = uv[:, :2] / uv[:, 2:]
+def test_ibug68_truth_is_the_68_point_record(peer_renders):  # noqa: F811
+    """The truth is groundtruth.json's 68 points; a render without them gives its 42."""
+    d = peer_renders["moves"]
+    gt = load_groundtruth(d)
+    T = ibug68_truth(d, gt)
+    np.testing.assert_array_equal(T, gt.landmarks68_2d)
+    np.testing.assert_array_equal(T[:, gt.ibug68], gt.landmarks_2d)  # the 42 are rows of the 68
+    gt.landmarks68_2d = None  # an older render
+    T = ibug68_truth(d, gt)
+    np.testing.assert_array_equal(T[:, gt.ibug68], gt.landmarks_2d)
     other = [i for i in range(68) if i not in gt.ibug68]
-    np.testing.assert_allclose(T[f, other], proj[other], atol=1e-9)
-    np.testing.assert_allclose(proj[gt.ibug68], gt.landmarks_2d[f], atol=1e-3)  # the file agrees
-    gt.landmarks68_2d = np.zeros((gt.n_frames, 68, 2))  # the loader's 68-point field
-    assert (ibug68_truth(d, gt) == 0).all()
+    assert np.isnan(T[:, other]).all()
 
 
 def test_frame_nme_is_the_outer_eye_corner_normalised_mean():
