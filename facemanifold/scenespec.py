@@ -606,17 +606,25 @@ def _toml_value(v) -> str:
 
 
 def dumps_spec(doc: dict) -> str:
-    """A scene-spec dict (scalars, tables, arrays of tables) as TOML text: the inverse of
-    ``tomllib.loads`` for specs (keys in ``doc``'s order; ``loads_spec`` validates it)."""
-    lines = [f"{k} = {_toml_value(v)}" for k, v in doc.items() if not isinstance(v, dict | list)
-             or (isinstance(v, list) and not (v and isinstance(v[0], dict)))]
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
-            for item in v:
-                lines += ["", f"[[{k}]]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in item.items()]
-    return "\n".join(lines) + "\n"
+    """A scene-spec dict (scalars, tables, arrays of tables, nested: ``[face.identity]``,
+    ``[[occluder.keys]]``) as TOML text: the inverse of ``tomllib.loads`` for specs (keys in
+    ``doc``'s order; ``loads_spec`` validates it)."""
+    def is_tables(v) -> bool:
+        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+    def table(d: dict, prefix: str) -> list[str]:
+        lines = [f"{k} = {_toml_value(v)}" for k, v in d.items()
+                 if not isinstance(v, dict) and not is_tables(v)]
+        for k, v in d.items():
+            name = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict):
+                lines += ["", f"[{name}]", *table(v, name)]
+            elif is_tables(v):
+                for item in v:
+                    lines += ["", f"[[{name}]]", *table(item, name)]
+        return lines
+
+    return "\n".join(table(doc, "")) + "\n"
 
 
 def spec_summary(spec: SceneSpec) -> dict:

@@ -14,6 +14,7 @@ import sys
 from facemanifold import __version__
 from facemanifold.cli import (
     addon,
+    dataset,
     demo,
     evaluate,
     figure4,
@@ -26,7 +27,8 @@ from facemanifold.cli import (
 from facemanifold.errors import FaceManifoldError
 
 #: Subcommand modules, in the order ``--help`` lists them.
-MODULES = (demo, figure4, render, addon, train, evaluate, synthesize, track, train_detectors)
+MODULES = (demo, figure4, render, dataset, addon, train, evaluate, synthesize, track,
+           train_detectors)
 #: Their names.
 COMMANDS: tuple[str, ...] = tuple(m.__name__.rsplit(".", 1)[1] for m in MODULES)
 

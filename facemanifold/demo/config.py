@@ -24,6 +24,7 @@ class DemoConfig:
     sigma_factors: tuple[float, ...] = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
     synth_frames: int = 20
     render_workers: int = 2
+    dataset_items: int = 6  # items of the small dataset (scenes/datasets/demo.toml)
 
     @classmethod
     def make(cls, quick: bool, quality: str | None = None) -> DemoConfig:
@@ -32,7 +33,7 @@ class DemoConfig:
         return cls(quick=True, quality=quality or "preview", resolution=(320, 240),
                    train_frames=12, test_frames=90, views_frames=80, heldout=False,
                    detector_frames=150, noise_px=(1.0, 3.0, 5.0), repeats=3, per_expression=6,
-                   sigma_factors=(), synth_frames=10)
+                   sigma_factors=(), synth_frames=10, dataset_items=4)
 
     @property
     def width_px(self) -> int | None:

@@ -58,6 +58,29 @@ def _get(d, *keys):
     return d
 
 
+def dataset_metrics(demo: Demo) -> dict:
+    """The small dataset: items, done, failed, mean seconds per item, identities, and the
+    run's items per minute and workers."""
+    from facemanifold.errors import FileFormatError
+    from facemanifold.io.dataset_index import latest, read_index
+
+    if "index" not in demo.outputs.get("dataset", {}):
+        return {}
+    try:
+        recs = list(latest(read_index(demo.path("dataset", "index"))).values())
+    except FileFormatError:
+        return {}
+    done = [r for r in recs if r.done]
+    ids = {(r.params.get("face") or {}).get("identity_seed") for r in done
+           if isinstance(r.params.get("face"), dict)} - {None}
+    run = demo.runner.results.get("dataset") or {}
+    return {"items": len(recs), "done": len(done), "failed": len(recs) - len(done),
+            "seconds_per_item": (round(sum(r.seconds or 0.0 for r in done) / len(done), 2)
+                                 if done else None),
+            "identities": sorted(ids), "items_per_minute": run.get("items_per_minute"),
+            "workers": run.get("workers")}
+
+
 def demo_metrics(demo: Demo, *, load_start) -> dict:
     """metrics.json (``timings``: seconds of each stage when it last ran; ``total`` their
     sum is added by :meth:`Demo.run <facemanifold.demo.job.Demo.run>`, with
@@ -112,6 +135,7 @@ def demo_metrics(demo: Demo, *, load_start) -> dict:
                                               "max_displacement_px",
                                               "training_roundtrip_max_px")},
         "figure4": _get(runner.results, "figure4", "summary"),
+        "dataset": dataset_metrics(demo),
         "targets": checks(dim, den, trk, tj, demo.cfg, rec),
         "timings": timings,
         "reused": {k: v for k, v in runner.reused.items() if "." not in k},

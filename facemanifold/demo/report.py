@@ -266,6 +266,20 @@ def _synthesis_prose(page: Page) -> str:
             f"most {_fmt(syn.get('training_roundtrip_max_px'))} px.</p>")
 
 
+def _dataset_prose(page: Page) -> str:
+    d = page.m.get("dataset") or {}
+    ids = d.get("identities") or []
+    who = f"{len(ids)} identities" if ids else "the built-in face"
+    return ("<p>A small dataset drawn from <code>scenes/datasets/demo.toml</code> and rendered "
+            "with <code>facemanifold dataset</code> on a local Dask cluster of "
+            f"{_fmt(d.get('workers'))} worker processes: {_fmt(d.get('done'))} of "
+            f"{_fmt(d.get('items'))} items done ({_fmt(d.get('failed'))} failed), {who}, each "
+            "with its own head-pose trajectory, expression events, camera, lighting and, in "
+            f"some, an occluder; {_fmt(d.get('items_per_minute'))} items per minute. Every item "
+            "re-renders exactly from its <code>spec.toml</code>; <code>index.jsonl</code> "
+            "lists what was drawn.</p>")
+
+
 #: The result sections, in page order.
 SECTIONS: tuple[Section, ...] = (
     Section("Tensor Voting on a curve (Figure 4)", (
@@ -325,6 +339,12 @@ SECTIONS: tuple[Section, ...] = (
     Section("Making a blink from the model (Figure 11)", (
         Prose(_synthesis_prose),
         Figure("synthesize", "strip", "Left blink, neutral to apex."),
+    )),
+    Section("A small dataset, rendered on Dask", (
+        Prose(_dataset_prose),
+        Figure("dataset", "sheet", "The first frame of each item with its true landmarks "
+                                   "(green: visible, red: hidden), labelled with the item "
+                                   "number and its first expression event."),
     )),
     Section("Rendered input", (
         Figure("render_test", "contact_sheet",

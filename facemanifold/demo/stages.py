@@ -45,6 +45,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from facemanifold.demo.stage_cache import StageRunner
 
 SYNTH_EXPRESSION = "blink_left"
+DATASET_SPEC = "datasets/demo.toml"  # under scenes/
 TEST_DIR = "renders/test"
 VIEWS_DIR = "renders/views"
 
@@ -280,6 +281,27 @@ def synthesize(demo: Demo) -> dict:
                               frames=demo.cfg.synth_frames)
 
 
+def dataset(demo: Demo) -> dict:
+    """A small dataset drawn from scenes/datasets/demo.toml, on a local Dask cluster, and the
+    contact sheet of its items' first frames."""
+    import shutil
+    import tomllib
+
+    from facemanifold.dataset.engine import read_dataset_file, render_dataset
+    from facemanifold.resources import scenes_dir
+
+    cfg = demo.cfg
+    text = (scenes_dir() / DATASET_SPEC).read_text(encoding="utf-8")
+    spec, folder = _spec(demo, "dataset", "dataset", text), _folder(demo, "dataset", "index")
+    old = read_dataset_file(folder)
+    if old is not None and old.get("spec") != tomllib.loads(text):
+        shutil.rmtree(folder)  # drawn from an older spec: start afresh
+    res = render_dataset(spec, folder, count=cfg.dataset_items, workers=cfg.render_workers,
+                         quality=cfg.quality)
+    return {"items": res.selected, "rendered": res.rendered, "failed": res.failed,
+            "items_per_minute": res.items_per_minute, "workers": res.workers}
+
+
 # ------------------------------------------------------------------ their outputs
 def _render_outputs(dirs: dict[str, str], files: tuple[str, ...]) -> dict[str, str]:
     return {f"{name}_{Path(f).stem}": f"{d}/{f}" for name, d in dirs.items() for f in files}
@@ -371,6 +393,9 @@ STAGES: tuple[Stage, ...] = (
           _fixed(sheet="tracked_contact_sheet.png"), _deps("track")),
     Stage("synthesize", synthesize, "Algorithm 1 blink sweep (Figure 11)", _synthesis_outputs,
           _deps("train")),
+    Stage("dataset", dataset, "a small dataset rendered on a local Dask cluster",
+          _fixed(index="dataset/index.jsonl", sheet="dataset/contact_sheet.png",
+                 spec_dataset="specs/dataset.toml")),
 )
 
 BY_NAME: dict[str, Stage] = {s.name: s for s in STAGES}

@@ -1,4 +1,4 @@
 """File formats, one module each, with its writer, its reader and a typed record (no
 Blender here): ``atomic`` (atomic writes), ``camera`` (camera.json), ``face_mesh``
 (face.ply), ``groundtruth`` (groundtruth.json), ``track`` (track.csv, track.json),
-``video`` (video.mp4)."""
+``video`` (video.mp4), ``dataset_index`` (a dataset's index.jsonl)."""
