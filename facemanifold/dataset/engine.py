@@ -173,7 +173,7 @@ def _client(scheduler: str | None, workers: int | None, n_items: int):
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout="30s")
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"--scheduler: cannot reach {scheduler} ({exc})") from None
         with client:
             yield client
@@ -181,24 +181,25 @@ def _client(scheduler: str | None, workers: int | None, n_items: int):
     n = workers if workers is not None else default_workers(n_items)
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address="127.0.0.1:0", memory_limit=0,
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
         yield client
 
 
 # --------------------------------------------------------------------------- the run
 
 
+@contextlib.contextmanager
 def _lock(out: Path):
-    """An exclusive lock on ``out`` for this run (released when the process ends)."""
+    """An exclusive lock on ``out`` for this run (the system drops it if the process dies)."""
     import fcntl
 
-    fh = open(out / ".lock", "a+")
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        fh.close()
-        raise InputError(f"--out: {out} is in use by another facemanifold dataset run") from None
-    return fh
+    with open(out / ".lock", "a+") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise InputError(f"--out: {out} is in use by another facemanifold dataset "
+                             "run") from None
+        yield
 
 
 def read_dataset_file(out: str | os.PathLike) -> dict | None:
@@ -244,7 +245,10 @@ def _selection(count: int | None, items) -> list[int]:
         for k in items:
             if isinstance(k, bool) or not isinstance(k, int) or k < 0:
                 raise InputError(f"--items: must be integers >= 0, got {k!r}")
-        ks = list(items) if count is None else [k for k in items if k < count]
+        beyond = [k for k in items if count is not None and k >= count]
+        if beyond:
+            raise InputError(f"--items: {beyond[0]} is not below --count {count}")
+        ks = list(items)
     return sorted(set(ks))
 
 
@@ -276,6 +280,35 @@ def _record(item: Item, out: Path, result: dict, gt_only: bool) -> ItemRecord:
                       render=result.get("render") or {})
 
 
+def _submit_all(client, todo: list[Item], out: Path, gt_only: bool, index: IndexWriter,
+                records: dict, failures: list, bar) -> None:
+    """One task per item, lowest k first; each result is appended to the index as it comes."""
+    from distributed import as_completed
+
+    token = uuid.uuid4().hex[:8]
+    futures = {}
+    for i, item in enumerate(todo):
+        task = {"dir": str(item_dir(out, item.k)), "spec": item.spec_text(),
+                "gt_only": bool(gt_only)}
+        fut = client.submit(render_item, task, pure=False, priority=-i,
+                            key=f"facemanifold-item-{item.k:06d}-{token}")
+        futures[fut] = item
+    for fut in as_completed(futures):
+        item = futures[fut]
+        try:
+            result = fut.result()
+        except Exception as exc:  # the scheduler gave up on it (e.g. its workers kept dying)
+            result = {"status": "failed", "error": _one_line(exc)}
+        rec = _record(item, out, result, gt_only)
+        index.append(rec)
+        records[item.k] = rec.to_dict()
+        if not rec.done:
+            failures.append((item.k, rec.error or ""))
+        fut.release()
+        bar.update(1)
+        bar.set_postfix(failed=len(failures), refresh=False)
+
+
 def render_dataset(spec_path, out, *, count: int | None = None, items=None,
                    workers: int | None = None, scheduler: str | None = None,
                    quality: str | None = None, gt_only: bool = False, force: bool = False,
@@ -294,7 +327,8 @@ def render_dataset(spec_path, out, *, count: int | None = None, items=None,
 
     Raises
     ------
-    InputError : bad spec, options or ``out``; failed items do not raise (see the result).
+    InputError : bad spec, options, ``out`` or scheduler (before anything is written);
+        failed items do not raise (see the result).
     """
     from tqdm import tqdm
 
@@ -312,79 +346,58 @@ def render_dataset(spec_path, out, *, count: int | None = None, items=None,
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise InputError(f"--out: {out} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    lock = _lock(out)
-    try:
+    todo: list[Item] = []
+    skipped, records, failures = 0, {}, []
+    n_workers, address, t_cluster, t_render = 0, scheduler, 0.0, 0.0
+    with contextlib.ExitStack() as stack:
+        client = None
+        if scheduler is not None:  # reach it before writing anything
+            t0 = time.perf_counter()
+            client = stack.enter_context(_client(scheduler, None, 0))
+            t_cluster = time.perf_counter() - t0
+        out.mkdir(parents=True, exist_ok=True)
+        stack.enter_context(_lock(out))
         _check_dataset_file(out, spec)
         if (out / ITEMS).is_dir():  # removed item folders an orphaned child still held
             for trash in (out / ITEMS).glob(f"{TRASH_PREFIX}*"):
                 _remove(trash)
         previous = latest(read_index(out / INDEX))
-        todo: list[Item] = []
-        skipped, records, failures = 0, {}, []
-        with IndexWriter(out / INDEX) as index:
-            for k in ks:
-                item = draw_item(spec, k)
-                if quality is not None:
-                    item.scene["quality"] = quality
-                if not force and _is_done(previous.get(k), item, gt_only, out):
-                    skipped += 1
-                    continue
-                err = validate_item(item)
-                if err is not None:
-                    rec = _record(item, out, {"status": "failed", "error": err}, gt_only)
-                    index.append(rec)
-                    records[k] = rec.to_dict()
-                    failures.append((k, err))
-                    continue
-                todo.append(item)
-            bar = tqdm(total=len(ks), initial=len(ks) - len(todo), desc=f"dataset {spec.name}",
-                       unit="item", disable=not progress)
-            n_workers, address, t_cluster, t_render = 0, scheduler, 0.0, 0.0
-            try:
-                if todo:
-                    t0 = time.perf_counter()
-                    with _client(scheduler, workers, len(todo)) as client:
-                        from distributed import as_completed
-
-                        info = client.scheduler_info()
-                        n_workers, address = len(info.get("workers", {})), info.get("address")
-                        t_cluster = time.perf_counter() - t0
-                        t1 = time.perf_counter()
-                        token = uuid.uuid4().hex[:8]
-                        futures = {}
-                        for i, item in enumerate(todo):
-                            task = {"dir": str(item_dir(out, item.k)),
-                                    "spec": item.spec_text(), "gt_only": bool(gt_only)}
-                            fut = client.submit(render_item, task, pure=False, priority=-i,
-                                                key=f"facemanifold-item-{item.k:06d}-{token}")
-                            futures[fut] = item
-                        for fut in as_completed(futures):
-                            item = futures[fut]
-                            try:
-                                result = fut.result()
-                            except Exception as exc:  # the scheduler gave up on it
-                                result = {"status": "failed", "error": _one_line(exc)}
-                            rec = _record(item, out, result, gt_only)
-                            index.append(rec)
-                            records[item.k] = rec.to_dict()
-                            if not rec.done:
-                                failures.append((item.k, rec.error or ""))
-                            fut.release()
-                            bar.update(1)
-                            bar.set_postfix(failed=len(failures), refresh=False)
-                        t_render = time.perf_counter() - t1
-            finally:
-                bar.close()
-    finally:
-        lock.close()
+        index = stack.enter_context(IndexWriter(out / INDEX))
+        for k in ks:
+            item = draw_item(spec, k)
+            if quality is not None:
+                item.scene["quality"] = quality
+            if not force and _is_done(previous.get(k), item, gt_only, out):
+                skipped += 1
+                continue
+            err = validate_item(item)
+            if err is not None:  # the scene spec refuses this draw: listed, not rendered
+                rec = _record(item, out, {"status": "failed", "error": err}, gt_only)
+                index.append(rec)
+                records[k] = rec.to_dict()
+                failures.append((k, err))
+                continue
+            todo.append(item)
+        bar = stack.enter_context(tqdm(total=len(ks), initial=len(ks) - len(todo),
+                                       desc=f"dataset {spec.name}", unit="item",
+                                       disable=not progress))
+        if todo:
+            if client is None:
+                t0 = time.perf_counter()
+                client = stack.enter_context(_client(None, workers, len(todo)))
+                t_cluster = time.perf_counter() - t0
+            info = client.scheduler_info()
+            n_workers, address = len(info.get("workers", {})), info.get("address")
+            t1 = time.perf_counter()
+            _submit_all(client, todo, out, gt_only, index, records, failures, bar)
+            t_render = time.perf_counter() - t1
     if sheet:
         from facemanifold.dataset.sheet import write_dataset_sheet
 
         write_dataset_sheet(out)
     failures.sort()
-    return DatasetRun(out=out, selected=len(ks), rendered=sum(r["status"] == "done"
-                                                              for r in records.values()),
+    return DatasetRun(out=out, selected=len(ks),
+                      rendered=sum(r["status"] == "done" for r in records.values()),
                       skipped=skipped, failed=len(failures), failures=tuple(failures),
                       workers=n_workers, scheduler=address,
                       seconds=time.perf_counter() - t_start, render_seconds=t_render,

@@ -93,12 +93,14 @@ def test_items_rendered_on_a_dask_cluster_match_local_renders(cluster, tmp_path,
         assert recs[k].done and recs[k].seed == item.seed and recs[k].params == item.scene
         assert recs[k].worker.startswith("tcp://127.0.0.1:")
         assert (folder / "spec.toml").read_text() == item.spec_text()
+        assert (k < 2) == (not (folder / "video.mp4").exists())
+        if k == 1:
+            continue  # rendered on its own below
         # the same item rendered here, without Dask, from its own scene spec
         ref_spec = tmp_path / f"ref_{k}.toml"
         ref_spec.write_text(item.spec_text())
         ref = render_scene(ref_spec, tmp_path / f"ref_{k}", gt_only=k < 2, progress=False).out
         assert (folder / "groundtruth.json").read_bytes() == (ref / "groundtruth.json").read_bytes()
-        assert (k < 2) == (not (folder / "video.mp4").exists())
     assert (out / "items/000002/video.mp4").read_bytes() == (tmp_path / "ref_2/video.mp4").read_bytes()
     assert (out / "contact_sheet.png").is_file()
     # any item on its own: the command line with --items, on a fresh local cluster
@@ -197,7 +199,7 @@ def test_killing_the_client_loses_nothing_and_the_rerun_duplicates_nothing(tmp_p
     env = {**os.environ, **_env(tmp_path),
            "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
     cmd = [sys.executable, "-m", "facemanifold", "dataset", str(spec_path), "--out", str(out),
-           "--count", "5", "--workers", "2", "--gt-only", "--no-progress"]
+           "--count", "4", "--workers", "2", "--gt-only", "--no-progress"]
     proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
@@ -223,18 +225,18 @@ def test_killing_the_client_loses_nothing_and_the_rerun_duplicates_nothing(tmp_p
         except ProcessLookupError:
             pass
     before = {r.k: r for r in read_index(index) if r.done}
-    assert 1 <= len(before) < 5
+    assert 1 <= len(before) < 4
     stamps = {k: (out / r.outputs[1]).stat().st_mtime_ns for k, r in before.items()}
     with open(index, "ab") as fh:  # as if the kill had torn a line mid-write
-        fh.write(b'{"k": 4, "name": "tiny_0000')
+        fh.write(b'{"k": 3, "name": "tiny_0000')
 
-    rerun = render_dataset(spec_path, out, count=5, workers=2, gt_only=True, progress=False)
-    assert (rerun.skipped, rerun.rendered, rerun.failed) == (len(before), 5 - len(before), 0)
+    rerun = render_dataset(spec_path, out, count=4, workers=2, gt_only=True, progress=False)
+    assert (rerun.skipped, rerun.rendered, rerun.failed) == (len(before), 4 - len(before), 0)
     lines = read_index(index)
-    assert Counter(r.k for r in lines if r.done) == Counter(range(5))  # each exactly once
+    assert Counter(r.k for r in lines if r.done) == Counter(range(4))  # each exactly once
     for k, r in before.items():
         assert (out / r.outputs[1]).stat().st_mtime_ns == stamps[k]  # not rendered again
     assert index.read_bytes().endswith(b"\n")
     assert not list((out / "items").glob(".trash-*"))
-    for k in range(5):
+    for k in range(4):
         assert not list((out / "items" / f"{k:06d}").glob(".render-*"))
