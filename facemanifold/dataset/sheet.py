@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from facemanifold.errors import FileFormatError
 from facemanifold.io.dataset_index import latest, read_index
 
 SHEET = "contact_sheet.png"
@@ -36,13 +37,18 @@ def write_dataset_sheet(out: str | os.PathLike, path: str | os.PathLike | None =
 
     out = Path(out)
     recs = sorted((r for r in latest(read_index(out / "index.jsonl")).values()
-                   if r.done and not r.gt_only), key=lambda r: r.k)[:max_items]
+                   if r.done and not r.gt_only and r.outputs), key=lambda r: r.k)
     images, points, visible, labels = [], [], [], []
     size = None
     for rec in recs:
+        if len(images) == max_items:
+            break
         folder = out / Path(rec.outputs[0]).parent
-        frame, _ = probe_video(folder / "video.mp4")
-        gt = load_groundtruth(folder)
+        try:
+            frame, _ = probe_video(folder / "video.mp4")
+            gt = load_groundtruth(folder)
+        except (FileFormatError, OSError):
+            continue  # removed or damaged since: the next run renders it again
         h, w = frame.shape[:2]
         size = size or (w, h)
         scale = np.array([size[0] / w, size[1] / h])
