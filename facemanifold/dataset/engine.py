@@ -80,7 +80,8 @@ def item_dir(out: Path, k: int) -> Path:
 # --------------------------------------------------------------------------- the task
 
 
-def _one_line(exc: BaseException) -> str:
+def _reason(exc: BaseException) -> str:
+    """The failure as the index records it (the exception's type unless it is bad input)."""
     text = str(exc).strip() or type(exc).__name__
     if not isinstance(exc, InputError):
         text = f"{type(exc).__name__}: {text}"
@@ -140,7 +141,7 @@ def render_item(task: dict) -> dict:
         return {"status": "done", "outputs": names, "error": None, "worker": worker,
                 "seconds": time.perf_counter() - t0, "render": render}
     except Exception as exc:  # one item's failure is its record, not the run's end
-        return {"status": "failed", "outputs": [], "error": _one_line(exc), "worker": worker,
+        return {"status": "failed", "outputs": [], "error": _reason(exc), "worker": worker,
                 "seconds": time.perf_counter() - t0, "render": {}}
 
 
@@ -298,7 +299,7 @@ def _submit_all(client, todo: list[Item], out: Path, gt_only: bool, index: Index
         try:
             result = fut.result()
         except Exception as exc:  # the scheduler gave up on it (e.g. its workers kept dying)
-            result = {"status": "failed", "error": _one_line(exc)}
+            result = {"status": "failed", "error": _reason(exc)}
         rec = _record(item, out, result, gt_only)
         index.append(rec)
         records[item.k] = rec.to_dict()

@@ -20,7 +20,8 @@ Fields of a line:
 ``outputs``  files written, relative to the dataset folder (empty when failed)
 ``gt_only``  rendered without video (``--gt-only``)
 ``seconds``  wall time of the attempt (s), null when it never ran
-``error``    the failure's reason (one line), null when done
+``error``    the failure's reason (its first line; a crashed render adds the renderer's
+             last output lines), null when done
 ``worker``   where it ran (Dask worker address), null when it never ran
 ``render``   the renderer's figures when done: ``frames``, ``quality``, ``samples``,
              ``s_per_frame`` (path tracing), ``blender_s``, ``peak_rss_mb``
