@@ -59,7 +59,7 @@ def render_scene(spec_path: str | os.PathLike, out: str | os.PathLike, *,
                  quality: str | None = None, gt_only: bool = False, frames_png: bool = False,
                  markers: bool = False, max_frames: int | None = None,
                  progress: bool = True, python: str | None = None,
-                 full_frames: bool = False) -> RenderResult:
+                 full_frames: bool = False, threads: int | None = None) -> RenderResult:
     """Render ``spec_path`` into ``out`` (see README: groundtruth.json format).
 
     Parameters
@@ -72,6 +72,7 @@ def render_scene(spec_path: str | os.PathLike, out: str | os.PathLike, *,
     max_frames : render only the first ``max_frames`` frames (benchmarks, smoke runs).
     full_frames : path trace every pixel instead of a border around the geometry composited
         onto a once-rendered background (the same image, slower; for checks).
+    threads : Cycles render threads (default: every CPU; the image does not depend on it).
 
     Raises
     ------
@@ -83,6 +84,8 @@ def render_scene(spec_path: str | os.PathLike, out: str | os.PathLike, *,
         raise InputError(f"quality: must be one of {list(QUALITIES)}, got {quality!r}")
     if max_frames is not None and max_frames < 1:
         raise InputError(f"max_frames: must be >= 1, got {max_frames}")
+    if threads is not None and threads < 1:
+        raise InputError(f"threads: must be >= 1, got {threads}")
     n_frames = spec.frames if max_frames is None else min(spec.frames, max_frames)
     if python is None:
         import importlib.util
@@ -108,6 +111,8 @@ def render_scene(spec_path: str | os.PathLike, out: str | os.PathLike, *,
         cmd.append("--markers")
     if max_frames is not None:
         cmd += ["--max-frames", str(max_frames)]
+    if threads is not None:
+        cmd += ["--threads", str(threads)]
     if full_frames:
         cmd.append("--full-frames")
     try:

@@ -128,7 +128,7 @@ def render_item(task: dict) -> dict:
         folder.mkdir(parents=True)
         write_text(folder / "spec.toml", task["spec"])
         res = render_scene(folder / "spec.toml", folder, gt_only=task["gt_only"],
-                           progress=False)
+                           progress=False, threads=task.get("threads"))
         names = ["spec.toml"] + [p.name for p in res.outputs if p.is_file()]
         for name in names:
             _fsync(folder / name)
@@ -148,13 +148,18 @@ def render_item(task: dict) -> dict:
 # --------------------------------------------------------------------------- the cluster
 
 
+def _cpus() -> int:
+    """The CPUs this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def default_workers(n_items: int) -> int:
     """Local workers: the CPUs this process may use, at most one per GiB of available memory
     and one per item."""
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
+    cpus = _cpus()
     try:
         import psutil
 
@@ -282,15 +287,16 @@ def _record(item: Item, out: Path, result: dict, gt_only: bool) -> ItemRecord:
 
 
 def _submit_all(client, todo: list[Item], out: Path, gt_only: bool, index: IndexWriter,
-                records: dict, failures: list, bar) -> None:
-    """One task per item, lowest k first; each result is appended to the index as it comes."""
+                records: dict, failures: list, bar, threads: int | None) -> None:
+    """One task per item, lowest k first; each result is appended to the index as it comes.
+    ``threads``: Cycles threads per render (None: all of the worker machine's CPUs)."""
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]
     futures = {}
     for i, item in enumerate(todo):
         task = {"dir": str(item_dir(out, item.k)), "spec": item.spec_text(),
-                "gt_only": bool(gt_only)}
+                "gt_only": bool(gt_only), "threads": threads}
         fut = client.submit(render_item, task, pure=False, priority=-i,
                             key=f"facemanifold-item-{item.k:06d}-{token}")
         futures[fut] = item
@@ -389,8 +395,11 @@ def render_dataset(spec_path, out, *, count: int | None = None, items=None,
                 t_cluster = time.perf_counter() - t0
             info = client.scheduler_info()
             n_workers, address = len(info.get("workers", {})), info.get("address")
+            # a local cluster's renders share this machine's CPUs (the image does not depend
+            # on the thread count); a remote worker's render uses its own machine's
+            threads = None if scheduler is not None else max(1, _cpus() // max(n_workers, 1))
             t1 = time.perf_counter()
-            _submit_all(client, todo, out, gt_only, index, records, failures, bar)
+            _submit_all(client, todo, out, gt_only, index, records, failures, bar, threads)
             t_render = time.perf_counter() - t1
     if sheet:
         from facemanifold.dataset.sheet import write_dataset_sheet

@@ -97,7 +97,8 @@ def build_face_rig(spec: SceneSpec):
 # --------------------------------------------------------------------------- scene set-up
 
 
-def setup_scene(spec: SceneSpec, quality: str, markers: bool, keep_frames: bool = True):
+def setup_scene(spec: SceneSpec, quality: str, markers: bool, keep_frames: bool = True,
+                threads: int | None = None):
     import bpy
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -115,7 +116,7 @@ def setup_scene(spec: SceneSpec, quality: str, markers: bool, keep_frames: bool 
         r.motion_blur_position = "CENTER"
     r.use_persistent_data = True  # keep the synced scene between frames
     r.threads_mode = "FIXED"
-    r.threads = max(1, os.cpu_count() or 1)
+    r.threads = max(1, threads or os.cpu_count() or 1)
     r.image_settings.file_format = "PNG"
     # a backdrop is composited behind the face's alpha (the camera sees no world there)
     composited = spec.background.composited
@@ -671,9 +672,9 @@ class FrameTruth:
 
 
 def set_up_scene(spec: SceneSpec, *, markers: bool, marker_radius_mm: float,
-                 keep_frames: bool) -> JobScene:
+                 keep_frames: bool, threads: int | None = None) -> JobScene:
     """Scene, face rig, camera, world, lights, occluder and (test mode) markers."""
-    scene = setup_scene(spec, spec.quality, markers, keep_frames=keep_frames)
+    scene = setup_scene(spec, spec.quality, markers, keep_frames=keep_frames, threads=threads)
     rig = build_face_rig(spec)
     if not markers:
         from scenes.blender.face_materials import set_skin_bump
@@ -1034,7 +1035,7 @@ def run_job(args) -> None:
     spec = load_spec(args.spec).with_quality(args.quality)
     n_frames = spec.frames if args.max_frames is None else min(spec.frames, args.max_frames)
     js = set_up_scene(spec, markers=args.markers, marker_radius_mm=args.marker_radius_mm,
-                      keep_frames=bool(args.frames_png))
+                      keep_frames=bool(args.frames_png), threads=args.threads)
     t_setup = time.perf_counter() - t_start
     R_all, t_all, eul_all = spec.head_pose()
     neutral = neutral_shape(js, R_all[0], t_all[0])
@@ -1073,7 +1074,25 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--max-frames", type=int, default=None)
     p.add_argument("--full-frames", action="store_true",
                    help="path trace every pixel (no border render around the geometry; same image)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="Cycles render threads (default: every CPU)")
     return p.parse_args(argv)
+
+
+def die_with_parent() -> None:
+    """Linux: have the kernel send this process SIGTERM when its parent dies, so a killed
+    caller (a Dask worker, a CLI run) leaves no Blender rendering on (prctl
+    PR_SET_PDEATHSIG); elsewhere, nothing."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent died before prctl took effect
+        os._exit(1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1081,6 +1100,7 @@ def main(argv: list[str] | None = None) -> int:
     if "--" in argv:  # Blender convention: our arguments come after "--"
         argv = argv[argv.index("--") + 1:]
     args = parse_args(argv)
+    die_with_parent()
     try:
         run_job(args)
     except InputError as exc:
