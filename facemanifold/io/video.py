@@ -116,6 +116,21 @@ def video_info(path: str | os.PathLike) -> VideoInfo:
     return VideoInfo(path, w, h, fps, n)
 
 
+def video_sha256(path: str | os.PathLike) -> str:
+    """The SHA-256 (hex) of a video file's bytes: the identity a track and a render record
+    (the renderer's videos are byte-identical for the same frames)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        raise FileFormatError(f"video: cannot read {path} ({exc})") from None
+    return h.hexdigest()
+
+
 def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray | str | os.PathLike],
                 fps: float, *, crf: int = DEFAULT_CRF, pad_odd: bool = False) -> int:
     """Write BGR frames (arrays, or image file paths read with OpenCV) as H.264 MP4, atomically.

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import platform
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -32,7 +33,7 @@ from facemanifold.io.track import (
     write_track_csv,
     write_track_json,
 )
-from facemanifold.io.video import iter_video, probe_video, write_video
+from facemanifold.io.video import iter_video, probe_video, video_sha256, write_video
 from facemanifold.landmarks import EXPRESSIONS, N_LANDMARKS
 from facemanifold.tracking.backproject import FaceSurface
 from facemanifold.tracking.detectors import LandmarkDetectors
@@ -41,18 +42,25 @@ from facemanifold.tracking.tracker import FrameResult, Tracker, TrackerConfig
 from facemanifold.viz.overlay import draw_overlay
 
 
-def track_video(video: str | os.PathLike, out: str | os.PathLike, *,
-                detectors: str | os.PathLike, model: str | os.PathLike | None,
-                face: str | os.PathLike | None = None, K: np.ndarray | None = None,
-                camera: str | os.PathLike | None = None, max_frames: int | None = None,
-                overlay: bool = True, config: TrackerConfig | None = None,
-                progress: bool = False, prior: str = "tv") -> dict:
-    """Track ``video`` into ``out`` (track.csv, track.json, overlay.mp4 unless ``overlay``
-    is False). ``K`` (3, 3) px overrides ``camera`` (default: camera.json next to the
-    video); ``face`` defaults to face.ply next to the video; ``prior`` is one of
-    ``facemanifold.tracking.PRIORS``. Returns the summary written to track.json."""
+@dataclass(frozen=True)
+class TrackerSetup:
+    """A :class:`Tracker` made for one video, and what it was made from (for track.json)."""
+
+    tracker: Tracker
+    K: np.ndarray
+    fps: float
+    image_size: tuple[int, int]  # (W, H)
+    expressions: tuple[str, ...]
+    info: dict
+
+
+def build_tracker(video: str | os.PathLike, *, detectors: str | os.PathLike,
+                  model: str | os.PathLike | None, face: str | os.PathLike | None = None,
+                  K: np.ndarray | None = None, camera: str | os.PathLike | None = None,
+                  config: TrackerConfig | None = None, prior: str = "tv") -> TrackerSetup:
+    """Check every input of ``track_video`` and make its :class:`Tracker` (arguments as
+    there); reads the video's first frame only. Raises InputError / FileFormatError."""
     video = Path(video)
-    out = Path(out)
     first, fps = probe_video(video)
     H, W = first.shape[:2]
     K, cam_src = _intrinsics(video, K, camera, (W, H))
@@ -82,6 +90,33 @@ def track_video(video: str | os.PathLike, out: str | os.PathLike, *,
     surface = FaceSurface(mesh, S0)  # raises on a model/mesh mismatch
     expressions = tuple(getattr(prior, "expressions", EXPRESSIONS))
     tracker = Tracker(det, surface, K, prior, config=config)
+    info = {
+        "camera": {"K": K.tolist(), "source": cam_src},
+        "face_mesh": str(face), "model": str(model) if model else "none",
+        "prior": type(prior).__name__, "prior_kind": prior_kind, "detectors": str(detectors),
+        "detector_method": det.method,
+        "neutral_shape": "face mesh landmarks" if S0_ply is not None else "model",
+        "model_S0_offset_mm": s0_offset,
+    }
+    return TrackerSetup(tracker, K, fps, (W, H), expressions, info)
+
+
+def track_video(video: str | os.PathLike, out: str | os.PathLike, *,
+                detectors: str | os.PathLike, model: str | os.PathLike | None,
+                face: str | os.PathLike | None = None, K: np.ndarray | None = None,
+                camera: str | os.PathLike | None = None, max_frames: int | None = None,
+                overlay: bool = True, config: TrackerConfig | None = None,
+                progress: bool = False, prior: str = "tv") -> dict:
+    """Track ``video`` into ``out`` (track.csv, track.json, overlay.mp4 unless ``overlay``
+    is False). ``K`` (3, 3) px overrides ``camera`` (default: camera.json next to the
+    video); ``face`` defaults to face.ply next to the video; ``prior`` is one of
+    ``facemanifold.tracking.PRIORS``. Returns the summary written to track.json."""
+    video = Path(video)
+    out = Path(out)
+    setup = build_tracker(video, detectors=detectors, model=model, face=face, K=K,
+                          camera=camera, config=config, prior=prior)
+    tracker, K, fps, expressions = setup.tracker, setup.K, setup.fps, setup.expressions
+    W, H = setup.image_size
     results: list[FrameResult] = []
     t0 = time.perf_counter()
     frames = iter_video(video, max_frames=max_frames)
@@ -109,13 +144,9 @@ def track_video(video: str | os.PathLike, out: str | os.PathLike, *,
                     pad_odd=True)
     summary = {
         "format": TRACK_FORMAT, "version": TRACK_VERSION,
-        "video": str(video), "n_frames": n, "fps": fps, "image_size": [W, H],
-        "camera": {"K": K.tolist(), "source": cam_src},
-        "face_mesh": str(face), "model": str(model) if model else "none",
-        "prior": type(prior).__name__, "prior_kind": prior_kind, "detectors": str(detectors),
-        "detector_method": det.method,
-        "neutral_shape": "face mesh landmarks" if S0_ply is not None else "model",
-        "model_S0_offset_mm": s0_offset,
+        "video": str(video), "video_sha256": video_sha256(video), "n_frames": n,
+        "max_frames": max_frames, "fps": fps, "image_size": [W, H],
+        **setup.info,
         "expressions": list(expressions),
         "columns_note": COLUMNS_NOTE,
         "success_rate": float(ok.mean()) if n else 0.0,

@@ -962,8 +962,10 @@ def run_frames(js: JobScene, spec: SceneSpec, n_frames: int, frames_dir: Path | 
 
 
 def render_info(args, spec: SceneSpec, js: JobScene, n_frames: int, st: LoopStats, *,
-                border_render: bool, t_setup: float, t_video: float, t_start: float) -> dict:
-    """The content of render.json."""
+                border_render: bool, t_setup: float, t_video: float, t_start: float,
+                video: dict | None = None) -> dict:
+    """The content of render.json (``video``: the identity of video.mp4, None without
+    one)."""
     import bpy
 
     render = not args.gt_only
@@ -972,6 +974,7 @@ def render_info(args, spec: SceneSpec, js: JobScene, n_frames: int, st: LoopStat
         "quality": spec.quality,
         "seed": spec.seed,
         "frames": n_frames,
+        "video": video,
         "gt_only": bool(args.gt_only),
         "markers": bool(args.markers),
         "samples": int(js.scene.cycles.samples),
@@ -1056,9 +1059,15 @@ def run_job(args) -> None:
     save_groundtruth(out / "groundtruth.json", gt)
     write_mesh_and_camera(out, spec, js)
     t_video = write_video_and_sheet(out, spec, gt, frames_dir, keep_frames=bool(args.frames_png))
+    video = None
+    if frames_dir is not None:  # what a track of this video records too (track.json)
+        from facemanifold.io.video import video_sha256
+
+        video = {"sha256": video_sha256(out / "video.mp4"), "frames": n_frames,
+                 "image_size": [spec.camera.width, spec.camera.height]}
     write_json(out / "render.json", render_info(
         args, spec, js, n_frames, stats, border_render=finish.base is not None, t_setup=t_setup,
-        t_video=t_video, t_start=t_start))
+        t_video=t_video, t_start=t_start, video=video))
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
