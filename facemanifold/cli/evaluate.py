@@ -146,27 +146,46 @@ def run_recognition(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------ tracking
 def _tracking(sub: argparse._SubParsersAction) -> None:
+    from facemanifold.io.landmark_track import FORMATS
+
     p = sub.add_parser(
         "tracking",
-        help="tracker vs ground truth: landmark, pose and expression errors (section 5.2)",
-        description="Compare TRACK_DIR/track.csv with RENDER_DIR/groundtruth.json; writes "
-                    "metrics.json and plots into --out.",
+        help="any tracker vs ground truth: landmark NME (68 / 42 / common points), CED, "
+             "failures, pose, expressions (section 5.2)",
+        description="Score TRACK (our track folder or track.csv, an OpenFace CSV, a 68-point "
+                    "CSV / NPZ / folder of .pts files, or MediaPipe's 478 points as CSV / NPZ) "
+                    "against RENDER_DIR/groundtruth.json; writes metrics.json, ced.csv and "
+                    "plots into --out. A track of another video (image size, frame count, "
+                    "video SHA-256) is an error.",
     )
-    p.add_argument("track_dir", type=Path, metavar="TRACK_DIR")
+    p.add_argument("track", type=Path, metavar="TRACK",
+                   help="the tracker's output: a file or folder")
     p.add_argument("render_dir", type=Path, metavar="RENDER_DIR")
     p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--format", dest="fmt", choices=("auto", *FORMATS), default="auto",
+                   help="TRACK's format (default: %(default)s, told from its name and "
+                        "columns)")
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=run_tracking)
 
 
 def run_tracking(args: argparse.Namespace) -> int:
+    import sys
+
     from facemanifold.evaluation.tracking import evaluate_tracking
 
-    m = evaluate_tracking(args.track_dir, args.render_dir, args.out, plots=not args.no_plots)
-    short = {"success_rate": m["success_rate"], "landmarks_2d_px": m["landmarks_2d_px"]["mean"],
+    m = evaluate_tracking(args.track, args.render_dir, args.out, fmt=args.fmt,
+                          plots=not args.no_plots)
+    nme = {k: None if v is None else v["mean"] for k, v in m["nme"].items()}
+    short = {"tracker": m["tracker"]["name"], "points": m["tracker"]["points"]["name"],
+             "common": m["subsets"]["common"]["name"], "success_rate": m["success_rate"],
+             "landmarks_2d_px": m["landmarks_2d_px"]["mean"], "nme": nme,
+             "failure_rate_common": (m["nme"]["common"] or {}).get("failure_rate"),
              "rotation_deg": m["rotation_deg"]["mean"],
-             "expression_accuracy": m["expressions"]["accuracy"]}
+             "expression_accuracy": (m["expressions"] or {}).get("accuracy")}
     print(json.dumps(short))
+    for w in m.get("warnings", []):
+        print(f"facemanifold evaluate tracking: warning: {w}", file=sys.stderr)
     return 0
 
 

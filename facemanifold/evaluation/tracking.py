@@ -1,41 +1,76 @@
-"""``facemanifold evaluate tracking TRACK_DIR RENDER_DIR --out DIR``: the tracker against
-the renderer's ground truth (paper section 5.2, Figures 8-10).
+"""``facemanifold evaluate tracking TRACK RENDER_DIR --out DIR``: any tracker against the
+renderer's ground truth (paper section 5.2, Figures 8-10).
 
-Metrics (``metrics.json``), on frames the tracker reports as successful unless noted:
+The track is read in any format of :mod:`facemanifold.io.landmark_track` (our track.csv,
+OpenFace CSV, plain 68-point CSV / NPZ / .pts folder, MediaPipe FaceMesh), after checking
+that it belongs to the render (:func:`check_belongs`: image size, frame count, video
+identity). Frames scored: every frame of the render (a prefix when the track records the
+render's video and stops early); a frame the track lists no face for is a lost frame.
 
-- 2-D landmark error (px) on ground-truth-visible landmarks: mean, median, p95; NME =
-  per-frame mean error / ground-truth outer-eye-corner distance (mean, median) and the
-  CED curve (``ced.png``); AUC of the CED up to NME 0.08.
-- 3-D landmark error (mm, camera frame), rotation error (geodesic degrees), translation
-  error (mm); success rate and lost frames (over all frames).
-- Expressions: accuracy of argmax posterior against the dominant ground-truth expression on
-  frames whose largest activation is >= 0.5; Pearson r per expression of L (scaled) and of
-  the posterior-weighted activation p * L, and of the tracker's activation estimate (``A_``
-  columns, facemanifold.manifold.groups; p * L for older tracks) against the ground-truth
-  activation; blink F1 per eye from the activation estimate, both thresholded at 0.5 (an
-  eye is closed when its blink or ``eyes_close`` is).
-- Plots: ``ced.png``, ``errors_over_time.png``, ``pose_over_time.png``,
-  ``expressions_over_time.png`` (probability and L against ground truth, like Figures 9-10).
+Metrics (``metrics.json``), on frames with a face unless noted:
+
+- on the iBUG-68 point subsets (:func:`subsets`): ``68`` (all), ``42`` (facemanifold's:
+  brows 17-26, nose, eyes and outer lips 28-59) and ``common`` (the points the tracker and
+  the ground truth both have, or the set a caller passes: the benchmark's points every
+  tracker has), each defined only when the tracker has all its points: NME = per-frame mean
+  2-D error over the subset's ground-truth-visible points / the true outer-eye-corner
+  distance (iBUG 36-45; mean, median, p95), the CED curve (``ced.png``, ``ced.csv``), its
+  AUC up to NME 0.08 (all frames: a frame without a face never counts as below), and the
+  failure rate: frames without a face or with NME > 0.08, over all frames. A visible point
+  the tracker leaves out on a frame with a face fails that frame.
+- 2-D landmark error (px) on the tracker's own points that are visible: mean, median, p95;
+  ``nme_outer_eye`` (the same NME on those points, as before the subsets).
+- head pose, where the tracker gives one: rotation error (geodesic degrees) and yaw, pitch,
+  roll errors; translation error (mm) only for trackers whose head origin is ours; 3-D
+  landmark error (mm, camera frame) where it gives 3-D points. Success rate and lost
+  frames (over all frames).
+- Expressions (our own track only): accuracy of argmax posterior against the dominant
+  ground-truth expression on frames whose largest activation is >= 0.5; Pearson r per
+  expression of L (scaled) and of the posterior-weighted activation p * L, and of the
+  tracker's activation estimate (``A_`` columns, facemanifold.manifold.groups; p * L for
+  older tracks) against the ground-truth activation; blink F1 per eye from the activation
+  estimate, both thresholded at 0.5 (an eye is closed when its blink or ``eyes_close`` is).
+- Plots: ``ced.png``, ``errors_over_time.png``, ``pose_over_time.png`` (with a pose),
+  ``expressions_over_time.png`` (our track: probability and L against ground truth, like
+  Figures 9-10).
 """
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
 import numpy as np
 
-from facemanifold.errors import FileFormatError
-from facemanifold.evaluation._common import pyplot, save_figure, write_json
-from facemanifold.geometry import rodrigues, rotation_angle_deg
-from facemanifold.io.groundtruth import load_groundtruth
+from facemanifold.errors import FileFormatError, InputError
+from facemanifold.evaluation._common import pyplot, save_figure, write_csv, write_json
+from facemanifold.geometry import rotation_angle_deg, rotation_to_euler
+from facemanifold.io.groundtruth import GroundTruth, load_groundtruth
+from facemanifold.io.landmark_track import (
+    LandmarkTrack,
+    describe_points,
+    from_facemanifold_track,
+    point_set_name,
+    read_landmark_track,
+    sniff_format,
+)
 from facemanifold.io.track import read_track
-from facemanifold.landmarks import OUTER_EYE_CORNERS
+from facemanifold.landmarks import IBUG68_INDICES
 from facemanifold.targets import target
 
 NME_MAX = 0.08
+#: the NME thresholds the CED is sampled at
+CED_XS = np.linspace(0, NME_MAX, 81)
+#: the point subsets every evaluation reports, in order
+SUBSET_NAMES = ("68", "42", "common")
+OUTER_EYES = (36, 45)
 #: The targets recorded in ``metrics.json`` (values from ``facemanifold.targets``).
 TARGETS = ("landmarks_2d_mean_px", "landmarks_2d_p95_px", "lost_frames", "rotation_mean_deg")
+
+
+class TrackMismatchError(InputError):
+    """A track and a render that do not belong together (size, frames, video)."""
 
 
 def _row_nanmean(a: np.ndarray) -> np.ndarray:
@@ -72,40 +107,316 @@ def _stats(x: np.ndarray) -> dict:
             "p95": float(np.percentile(x, 95)), "max": float(x.max()), "n": int(len(x))}
 
 
-def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLike,
-                      out: str | os.PathLike, *, plots: bool = True) -> dict:
-    """Compute the metrics and plots; returns the metrics dict (also ``out/metrics.json``)."""
-    tr = read_track(track_dir)
+# ------------------------------------------------------------------ the truth, as 68 points
+class Truth68:
+    """The render's ground truth in iBUG-68 terms (F frames): ``l2`` (F, 68, 2) px, ``l3``
+    (F, 68, 3) camera mm, ``vis`` (F, 68), ``have`` (68,) bool (points the file records:
+    all 68, or the 42 of an older render), ``iod`` (F,) outer-eye-corner distance px,
+    ``R`` (F, 3, 3), ``t`` (F, 3), ``euler`` (F, 3)."""
+
+    def __init__(self, gt: GroundTruth):
+        F = gt.n_frames
+        if gt.has_ibug68:
+            self.l2 = np.asarray(gt.landmarks68_2d, float)
+            self.l3 = np.asarray(gt.landmarks68_3d_camera, float)
+            self.vis = np.asarray(gt.visible68, bool)
+            self.have = np.ones(68, bool)
+        else:
+            idx = list(gt.ibug68)
+            self.l2 = np.full((F, 68, 2), np.nan)
+            self.l3 = np.full((F, 68, 3), np.nan)
+            self.vis = np.zeros((F, 68), bool)
+            self.l2[:, idx], self.l3[:, idx], self.vis[:, idx] = (
+                gt.landmarks_2d, gt.landmarks_3d_camera, gt.visible)
+            self.have = np.zeros(68, bool)
+            self.have[idx] = True
+        self.iod = np.linalg.norm(self.l2[:, OUTER_EYES[0]] - self.l2[:, OUTER_EYES[1]], axis=1)
+        self.R, self.t, self.euler = gt.head_R, gt.head_t, gt.euler_deg
+
+    @property
+    def points(self) -> tuple[int, ...]:
+        return tuple(int(i) for i in np.nonzero(self.have)[0])
+
+
+def subsets(track_points, truth_points, common=None) -> dict[str, dict]:
+    """{``68``, ``42``, ``common``: {name, n, ibug68, description, defined, reason}}: the
+    point subsets scored. A subset is defined when the tracker has all its points and the
+    ground truth records them. ``common``: the given points, else the tracker's points the
+    truth records."""
+    have_t, have_g = set(track_points), set(truth_points)
+    sets = {"68": tuple(range(68)), "42": tuple(IBUG68_INDICES),
+            "common": tuple(sorted(common if common is not None else have_t & have_g))}
+    out = {}
+    for key, pts in sets.items():
+        reason = None
+        if not pts:
+            reason = "no points in common"
+        elif not set(pts) <= have_t:
+            reason = (f"the tracker has {len(set(pts) & have_t)} of its {len(pts)} points")
+        elif not set(pts) <= have_g:
+            reason = (f"the ground truth records {len(set(pts) & have_g)} of its {len(pts)} "
+                      "points (a render older than the 68-point record)")
+        out[key] = {"name": point_set_name(pts) if pts else "none", "n": len(pts),
+                    "ibug68": list(pts), "description": describe_points(pts),
+                    "defined": reason is None, "reason": reason}
+    return out
+
+
+# ------------------------------------------------------------------ belonging together
+def render_video_sha256(render_dir: str | os.PathLike) -> str | None:
+    """The identity of a render's video: the SHA-256 of its ``video.mp4`` (what a tracker
+    read), else ``render.json``'s ``video.sha256``, else None."""
+    from facemanifold.io.video import video_sha256
+
+    render_dir = Path(render_dir)
+    if (render_dir / "video.mp4").is_file():
+        return video_sha256(render_dir / "video.mp4")
+    try:
+        info = json.loads((render_dir / "render.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    video = info.get("video") if isinstance(info, dict) else None
+    return video.get("sha256") if isinstance(video, dict) else None
+
+
+def check_belongs(track: LandmarkTrack, gt: GroundTruth, render_dir: str | os.PathLike,
+                  truth: Truth68 | None = None) -> dict:
+    """Check that ``track`` is a track of the render's video; returns what was checked
+    ({image_size, frames, video_sha256}: "matched", "not recorded", or the plausibility
+    check made) and the frames to score (``frames``: (K,) int). Raises TrackMismatchError
+    with one line naming the mismatch."""
+    W, H = gt.image_size
+    K = gt.n_frames
+    checks: dict = {}
+    lead = "the track and the render do not belong together"
+    # image size
+    if track.image_size is not None:
+        if tuple(track.image_size) != (W, H):
+            tw, th = track.image_size
+            raise TrackMismatchError(f"{lead}: image size: the track is {tw}x{th}, the render "
+                                     f"{W}x{H}")
+        checks["image_size"] = "matched"
+    else:
+        ok = track.success & np.any(np.isfinite(track.landmarks_2d).all(2), 1)
+        if ok.any():
+            c = np.nanmean(track.landmarks_2d[ok], axis=1)  # (k, 2) centroids
+            out = (c[:, 0] < 0) | (c[:, 0] > W - 1) | (c[:, 1] < 0) | (c[:, 1] > H - 1)
+            if out.mean() > 0.5:
+                raise TrackMismatchError(
+                    f"{lead}: image size: the track's faces lie outside the render's {W}x{H} "
+                    f"frame in {int(out.sum())} of {int(ok.sum())} frames")
+        checks["image_size"] = "not recorded (faces lie inside the frame)"
+    # video identity
+    sha_r = render_video_sha256(render_dir) if track.video_sha256 else None
+    same_video = False
+    if track.video_sha256 and sha_r:
+        if track.video_sha256 != sha_r:
+            raise TrackMismatchError(f"{lead}: video identity: the track is of a video with "
+                                     f"SHA-256 {track.video_sha256[:12]}..., the render's is "
+                                     f"{sha_r[:12]}...")
+        checks["video_sha256"], same_video = "matched", True
+    else:
+        checks["video_sha256"] = "not recorded"
+    # frames
+    if track.n_frames and track.frame.max() >= K:
+        raise TrackMismatchError(f"{lead}: frame count: the track has frame {int(track.frame.max())}"
+                                 f" ({track.n_frames} rows), the render {K} frames (0..{K - 1})")
+    one_file_per_face = track.meta.get("layout") == "pts"
+    if one_file_per_face:
+        frames = np.arange(K)
+        checks["frames"] = "within the render (one .pts file per frame with a face)"
+    elif track.n_frames == K:
+        frames = np.arange(K)
+        checks["frames"] = "matched"
+    elif same_video and np.array_equal(track.frame, np.arange(track.n_frames)):
+        frames = np.arange(track.n_frames)
+        checks["frames"] = f"the first {track.n_frames} of {K} (same video)"
+    else:
+        raise TrackMismatchError(f"{lead}: frame count: the track has {track.n_frames} frames, "
+                                 f"the render {K}")
+    checks["frames_scored"] = int(len(frames))
+    return {"checks": checks, "frames": frames}
+
+
+# ------------------------------------------------------------------ landmark and pose scores
+def _aligned(track: LandmarkTrack, frames: np.ndarray):
+    """The track on ``frames``: (face (K,) bool, P (K, 68, 2), rows (K,) int or -1)."""
+    rows = np.full(len(frames), -1)
+    pos = {int(f): r for r, f in enumerate(track.frame)}
+    for k, f in enumerate(frames):
+        rows[k] = pos.get(int(f), -1)
+    have = rows >= 0
+    P = np.full((len(frames), 68, 2), np.nan)
+    P[have] = track.ibug68_points()[rows[have]]
+    face = np.zeros(len(frames), bool)
+    face[have] = track.success[rows[have]] & np.any(np.isfinite(P[have]).all(2), 1)
+    return face, P, rows
+
+
+def subset_nme(P: np.ndarray, face: np.ndarray, truth: Truth68, frames: np.ndarray,
+               points) -> np.ndarray:
+    """(K,) per-frame NME on ``points``: mean error over the visible ones / outer-eye-corner
+    distance; NaN without a face or with no visible point, inf when a visible point is
+    missing on a frame with a face."""
+    idx = list(points)
+    T = truth.l2[frames][:, idx]
+    vis = truth.vis[frames][:, idx]
+    err = np.linalg.norm(P[:, idx] - T, axis=2)
+    e = np.where(vis, err, np.nan)
+    nme = _row_nanmean(e) / truth.iod[frames]
+    missing = face & np.any(vis & ~np.isfinite(err), 1)
+    nme[~face] = np.nan
+    nme[missing] = np.inf
+    return nme
+
+
+def nme_summary(nme: np.ndarray, face: np.ndarray) -> dict:
+    """NME statistics (frames with a face), CED (:data:`CED_XS`), AUC at 0.08 and failure
+    rate (no face or NME > 0.08) over all frames."""
+    scored = np.where(face, nme, np.inf)  # a frame without a face never counts as below
+    ced = np.array([(scored <= x).mean() for x in CED_XS]) if len(nme) else np.zeros(len(CED_XS))
+    fail = ~(scored <= NME_MAX)
+    return {**_stats(nme), "auc_at_0.08": float(np.trapz(ced, CED_XS) / NME_MAX),
+            "failure_rate": float(fail.mean()) if len(nme) else None,
+            "failures": int(fail.sum()), "frames": int(len(nme)), "_ced": ced}
+
+
+def _wrap_deg(a: np.ndarray) -> np.ndarray:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+def score_track(track: LandmarkTrack, gt: GroundTruth, render_dir: str | os.PathLike, *,
+                common=None, truth: Truth68 | None = None) -> dict:
+    """Check and score ``track`` against ``gt`` (landmarks and pose; no expressions).
+    Returns the metrics dict (arrays for the plots under keys starting with ``_``)."""
+    truth = truth or Truth68(gt)
+    belong = check_belongs(track, gt, render_dir, truth)
+    frames = belong["frames"]
+    n = len(frames)
+    face, P, rows = _aligned(track, frames)
+    own = [p for p in track.points if truth.have[p]]
+    if not own:
+        raise InputError("the track has none of the points the ground truth records")
+    sub = subsets(track.points, truth.points, common)
+    nme = {}
+    ced = {}
+    for key, s in sub.items():
+        if s["defined"]:
+            summary = nme_summary(subset_nme(P, face, truth, frames, s["ibug68"]), face)
+            ced[key] = summary.pop("_ced")
+            nme[key] = summary
+        else:
+            nme[key] = None
+    own_nme = subset_nme(P, face, truth, frames, own)
+    own_summary = nme_summary(own_nme, face)
+    # 2-D pixel errors on the tracker's own visible points (frames with a face)
+    T = truth.l2[frames][:, own]
+    vis = truth.vis[frames][:, own] & face[:, None]
+    err2 = np.where(vis, np.linalg.norm(P[:, own] - T, axis=2), np.nan)
+    metrics: dict = {
+        "tracker": {"name": track.tracker, "format": track.format, "source": track.source,
+                    "points": {"name": track.subset, "n": len(track.points),
+                               "ibug68": list(track.points),
+                               "description": describe_points(track.points)}},
+        "truth_points": {"name": point_set_name(truth.points), "n": len(truth.points)},
+        "checks": belong["checks"],
+        "frames": int(n), "success_rate": float(face.mean()) if n else 0.0,
+        "lost_frames": int((~face).sum()),
+        "landmarks_2d_px": _stats(err2.ravel()),
+        "nme_outer_eye": {**{k: v for k, v in own_summary.items() if k != "_ced"},
+                          "points": point_set_name(own)},
+        "subsets": sub, "nme": nme,
+    }
+    # 3-D landmarks
+    err3 = np.full((n, len(own)), np.nan)
+    if track.landmarks_3d_camera is not None:
+        X = np.full((n, 68, 3), np.nan)
+        have = rows >= 0
+        X3 = np.full((track.n_frames, 68, 3), np.nan)
+        X3[:, list(track.points)] = track.landmarks_3d_camera
+        X[have] = X3[rows[have]]
+        err3 = np.where(face[:, None], np.linalg.norm(X[:, own] - truth.l3[frames][:, own],
+                                                       axis=2), np.nan)
+    metrics["landmarks_3d_mm"] = _stats(err3.ravel())
+    # pose
+    rot = np.full(n, np.nan)
+    eul_err = np.full((n, 3), np.nan)
+    eul_track = np.full((n, 3), np.nan)
+    if track.rotation is not None:
+        for k in np.nonzero(face)[0]:
+            Rk = track.rotation[rows[k]]
+            if np.all(np.isfinite(Rk)):
+                f = frames[k]
+                rot[k] = rotation_angle_deg(Rk, truth.R[f])
+                eul_track[k] = rotation_to_euler(Rk)
+                eul_err[k] = _wrap_deg(eul_track[k] - truth.euler[f])
+    tra = np.full(n, np.nan)
+    if track.translation is not None:
+        for k in np.nonzero(face)[0]:
+            tra[k] = float(np.linalg.norm(track.translation[rows[k]] - truth.t[frames[k]]))
+    metrics["pose_given"] = track.rotation is not None
+    metrics["rotation_deg"] = _stats(rot)
+    metrics["euler_abs_error_deg"] = {name: _stats(np.abs(eul_err[:, k]))
+                                      for k, name in enumerate(("yaw", "pitch", "roll"))}
+    metrics["translation_mm"] = _stats(tra)
+    metrics["_arrays"] = {"frames": frames, "face": face, "ced": ced, "err2": err2, "rot": rot,
+                          "tra": tra, "euler": eul_track, "rows": rows}
+    return metrics
+
+
+def evaluate_tracking(track: str | os.PathLike, render_dir: str | os.PathLike,
+                      out: str | os.PathLike, *, fmt: str = "auto", plots: bool = True,
+                      common=None, landmark_track: LandmarkTrack | None = None) -> dict:
+    """Read ``track`` (a file or folder in format ``fmt``; or pass ``landmark_track``),
+    check it belongs to ``render_dir``, compute the metrics and plots into ``out``; returns
+    the metrics dict (also ``out/metrics.json``, the CED in ``out/ced.csv``). ``common``:
+    the iBUG-68 points of the ``common`` subset (default: the tracker's points the truth
+    records). Raises TrackMismatchError, FileFormatError."""
+    render_dir = Path(render_dir)
+    tr = None
+    if landmark_track is None:
+        fmt = sniff_format(track) if fmt == "auto" else fmt
+        if fmt == "facemanifold":
+            tr = read_track(track)
+            landmark_track = from_facemanifold_track(tr, str(track))
+        else:
+            landmark_track = read_landmark_track(track, fmt)
     gt = load_groundtruth(render_dir)
     out = Path(out)
-    n = min(tr.n_frames, gt.n_frames)
-    if n == 0:
-        raise FileFormatError("no frames in common between track and ground truth")
-    idx = tr.frame[:n]
-    if np.any(idx < 0) or np.any(idx >= gt.n_frames):
-        raise FileFormatError("track frame indices exceed the ground truth")
-    g = {k: v[idx] for k, v in (("l2", gt.landmarks_2d), ("l3", gt.landmarks_3d_camera),
-                                ("vis", gt.visible), ("R", gt.head_R), ("t", gt.head_t),
-                                ("eul", gt.euler_deg), ("act", gt.activations))}
-    ok = tr.success[:n]
-    u = tr.landmarks_2d[:n]
-    X = tr.landmarks_3d_camera[:n]
-    err2 = np.linalg.norm(u - g["l2"], axis=2)  # (n, 42)
-    err2_vis = np.where(g["vis"] & ok[:, None], err2, np.nan)
-    iod = np.linalg.norm(g["l2"][:, OUTER_EYE_CORNERS[0]] - g["l2"][:, OUTER_EYE_CORNERS[1]], axis=1)
-    nme = _row_nanmean(err2_vis) / iod  # a lost or fully occluded frame: NaN
-    nme[~ok] = np.nan
-    err3 = np.where(ok[:, None], np.linalg.norm(X - g["l3"], axis=2), np.nan)
-    rot = np.full(n, np.nan)
-    tra = np.full(n, np.nan)
-    for f in np.nonzero(ok)[0]:
-        rot[f] = rotation_angle_deg(rodrigues(tr.rvec[f]), g["R"][f])
-        tra[f] = float(np.linalg.norm(tr.t[f] - g["t"][f]))
-    # CED
-    xs = np.linspace(0, NME_MAX, 81)
-    nme_all = np.where(ok, nme, np.inf)  # a lost frame counts as a failure
-    ced = np.array([(nme_all <= x).mean() for x in xs])
-    auc = float(np.trapz(ced, xs) / NME_MAX)
+    metrics = score_track(landmark_track, gt, render_dir, common=common)
+    arrays = metrics.pop("_arrays")
+    ok, n = arrays["face"], len(arrays["frames"])
+    g = {"act": gt.activations[arrays["frames"]]}
+    expr = None
+    if tr is not None:
+        if not np.array_equal(tr.frame, arrays["frames"]):
+            raise FileFormatError(f"{track}: rows are not frames 0..{n - 1} in order")
+        expr = _expression_metrics(tr, gt, g, ok, n)
+    metrics = {"track": str(track if landmark_track.source is None else landmark_track.source),
+               "render": str(render_dir), **metrics,
+               "expressions": expr[0] if expr is not None else None,
+               "targets": {name: target(name).value for name in TARGETS}}
+    med = (metrics["nme"]["common"] or {}).get("median")
+    if med is not None and med > 0.5:
+        metrics["warnings"] = [f"median NME {med:.2f} on the common points: is this a track "
+                               "of this render?"]
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "metrics.json", metrics)
+    keys = [k for k in SUBSET_NAMES if k in arrays["ced"]]
+    write_csv(out / "ced.csv", [{"nme": float(x), **{f"share_{k}": float(arrays["ced"][k][i])
+                                                     for k in keys}}
+                                for i, x in enumerate(CED_XS)],
+              ["nme", *(f"share_{k}" for k in keys)])
+    if plots:
+        _plots(out, metrics, arrays, truth_euler=gt.euler_deg[arrays["frames"]])
+        if expr is not None:
+            _expression_plot(out, *expr[1:], ok, n)
+    return metrics
+
+
+def _expression_metrics(tr, gt, g, ok, n):
+    """Expression metrics of our own track over its n frames (``ok``: frames with a face);
+    returns (metrics, p, Ls, A, act, exprs)."""
     # expressions
     exprs = list(gt.expressions)
     p = tr.per_expression(tr.posterior, exprs)[:n]
@@ -143,37 +454,29 @@ def evaluate_tracking(track_dir: str | os.PathLike, render_dir: str | os.PathLik
         pred = np.nan_to_num(A[:, ks], nan=0.0).max(1) >= 0.5
         blink[eye] = _f1(pred[ok], truth[ok])
     expr_metrics["blink"] = blink
-    metrics = {
-        "track": str(track_dir), "render": str(render_dir), "frames": int(n),
-        "success_rate": float(ok.mean()), "lost_frames": int((~ok).sum()),
-        "landmarks_2d_px": _stats(err2_vis.ravel()),
-        "nme_outer_eye": {**_stats(nme), "auc_at_0.08": auc},
-        "landmarks_3d_mm": _stats(err3.ravel()),
-        "rotation_deg": _stats(rot),
-        "translation_mm": _stats(tra),
-        "expressions": expr_metrics,
-        "targets": {name: target(name).value for name in TARGETS},
-    }
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "metrics.json", metrics)
-    if plots:
-        _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n)
-    return metrics
+    return expr_metrics, p, Ls, A, act, exprs
 
 
-def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n):
+def _plots(out: Path, metrics: dict, arrays: dict, truth_euler: np.ndarray) -> None:
     plt = pyplot()
+    ok, n = arrays["face"], len(arrays["frames"])
     fig, ax = plt.subplots(figsize=(5, 4))
-    ax.plot(xs, ced)
+    for key, ced in arrays["ced"].items():
+        s = metrics["subsets"][key]
+        ax.plot(CED_XS, ced, label=f"{key}: {s['name']} ({s['n']} points)")
     ax.set_xlabel("NME (outer-eye-corner distance)")
     ax.set_ylabel("fraction of frames")
-    ax.set_title("Cumulative error distribution")
+    ax.set_title(f"Cumulative error distribution: {metrics['tracker']['name']}")
     ax.grid(alpha=0.3)
     ax.set_ylim(0, 1.01)
+    ax.legend(fontsize=8, loc="lower right")
     save_figure(fig, out / "ced.png", dpi=110)
 
     frames = np.arange(n)
-    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    err2_vis, rot, tra = arrays["err2"], arrays["rot"], arrays["tra"]
+    panels = 1 + bool(metrics["pose_given"]) + bool(np.isfinite(tra).any())
+    fig, axs = plt.subplots(panels, 1, figsize=(8, 1 + 2 * panels), sharex=True, squeeze=False)
+    axs = axs[:, 0]
     seen = np.isfinite(err2_vis).any(1)
     worst = np.full(n, np.nan)
     worst[seen] = np.nanmax(err2_vis[seen], 1)
@@ -181,28 +484,37 @@ def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n)
     axs[0].plot(frames, worst, alpha=0.6, label="max")
     axs[0].set_ylabel("2-D error (px)")
     axs[0].legend()
-    axs[1].plot(frames, rot)
-    axs[1].set_ylabel("rotation error (deg)")
-    axs[2].plot(frames, tra)
-    axs[2].set_ylabel("translation error (mm)")
-    axs[2].set_xlabel("frame")
+    k = 1
+    if metrics["pose_given"]:
+        axs[k].plot(frames, rot)
+        axs[k].set_ylabel("rotation error (deg)")
+        k += 1
+    if np.isfinite(tra).any():
+        axs[k].plot(frames, tra)
+        axs[k].set_ylabel("translation error (mm)")
+    axs[-1].set_xlabel("frame")
     for a in axs:
         a.grid(alpha=0.3)
         for f in np.nonzero(~ok)[0]:
             a.axvspan(f - 0.5, f + 0.5, color="red", alpha=0.15, lw=0)
     save_figure(fig, out / "errors_over_time.png", dpi=110)
 
+    if not metrics["pose_given"]:
+        return
     fig, axs = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
     for k, name in enumerate(("yaw", "pitch", "roll")):
-        axs[k].plot(frames, g["eul"][:, k], "k-", lw=1, label="ground truth")
-        axs[k].plot(frames, np.where(ok, tr.euler_deg[:n, k], np.nan), "C1--", lw=1,
-                    label="tracked")
+        axs[k].plot(frames, truth_euler[:, k], "k-", lw=1, label="ground truth")
+        axs[k].plot(frames, arrays["euler"][:, k], "C1--", lw=1, label="tracked")
         axs[k].set_ylabel(f"{name} (deg)")
         axs[k].grid(alpha=0.3)
     axs[0].legend()
     axs[2].set_xlabel("frame")
     save_figure(fig, out / "pose_over_time.png", dpi=110)
 
+
+def _expression_plot(out, p, Ls, A, act, exprs, ok, n):
+    plt = pyplot()
+    frames = np.arange(n)
     fig, axs = plt.subplots(len(exprs), 1, figsize=(8, 1.4 * len(exprs) + 1), sharex=True)
     for k, e in enumerate(exprs):
         a = axs[k]
@@ -216,4 +528,3 @@ def _plots(out, xs, ced, err2_vis, rot, tra, tr, g, p, Ls, A, act, exprs, ok, n)
     axs[0].legend(ncol=3, fontsize=7, loc="upper right")
     axs[-1].set_xlabel("frame")
     save_figure(fig, out / "expressions_over_time.png", dpi=110)
-
