@@ -96,6 +96,9 @@ TARGETS: tuple[Target, ...] = (
     Target("tracking_fps", "Tracking", "speed (frames/s, this machine, shared CPU)", ">=", 30.0,
            "frames/s", "project", "real time: the paper's tracker runs near 1 fps and names "
            "real time as its aim, section 4"),
+    Target("benchmark_nme_ratio", "Benchmark",
+           "our landmark NME / the best peer's (dlib, MediaPipe; common points): {}", "<=",
+           1 / 3, "", "project", "the paper compares with no other tracker", digits=".2f"),
     Target("peer_detection_dlib", "Faces", "dlib's HOG detector finds the face (frontal frames)",
            ">=", 0.95, "share", "project", ""),
     Target("peer_detection_mediapipe", "Faces",

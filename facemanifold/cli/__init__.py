@@ -14,6 +14,7 @@ import sys
 from facemanifold import __version__
 from facemanifold.cli import (
     addon,
+    benchmark,
     dataset,
     demo,
     evaluate,
@@ -27,8 +28,8 @@ from facemanifold.cli import (
 from facemanifold.errors import FaceManifoldError
 
 #: Subcommand modules, in the order ``--help`` lists them.
-MODULES = (demo, figure4, render, dataset, addon, train, evaluate, synthesize, track,
-           train_detectors)
+MODULES = (demo, figure4, render, dataset, addon, train, evaluate, benchmark, synthesize,
+           track, train_detectors)
 #: Their names.
 COMMANDS: tuple[str, ...] = tuple(m.__name__.rsplit(".", 1)[1] for m in MODULES)
 
