@@ -81,6 +81,34 @@ def dataset_metrics(demo: Demo) -> dict:
             "workers": run.get("workers")}
 
 
+def benchmark_metrics(doc: dict | None) -> dict:
+    """{sequence: {trackers: {tracker: figures}, common, best_peer, nme_ratio_best_peer}}
+    from the benchmark stage's benchmark.json (empty when it did not run)."""
+    out = {}
+    for name, s in ((doc or {}).get("sequences") or {}).items():
+        rows = {}
+        for tname, r in s["trackers"].items():
+            nme = r["nme"]
+            rows[tname] = {**{f"nme_{k}": (nme[k] or {}).get("mean") for k in nme},
+                           "auc_common": (nme["common"] or {}).get("auc_at_0.08"),
+                           "failure_rate_common": (nme["common"] or {}).get("failure_rate"),
+                           "points": r["points"], "rotation_err_deg": r["rotation_err_deg"],
+                           "fps": r["fps"], "cpu_ms_per_frame": r["cpu_ms_per_frame"],
+                           "speed_ratio_ours": r["speed_ratio_ours"]}
+        out[name] = {"trackers": rows, "common": {k: s["common"][k] for k in ("name", "n")},
+                     "best_peer": s["best_peer"], "nme_ratio_best_peer": s["nme_ratio_best_peer"]}
+    return out
+
+
+def benchmark_checks(bench: dict) -> list[dict]:
+    """The Benchmark rows of the checks: our NME / the best peer's, per sequence."""
+    t = target("benchmark_nme_ratio")
+    return [{"group": t.group, "name": t.label.format(seq), "value": round(r, 3),
+             "target": t.text(), "passed": t.met(r), "note": f"best peer: {s['best_peer']}",
+             "source": t.source, "reference": t.reference}
+            for seq, s in bench.items() if (r := s.get("nme_ratio_best_peer")) is not None]
+
+
 def demo_metrics(demo: Demo, *, load_start) -> dict:
     """metrics.json (``timings``: seconds of each stage when it last ran; ``total`` their
     sum is added by :meth:`Demo.run <facemanifold.demo.job.Demo.run>`, with
@@ -99,6 +127,7 @@ def demo_metrics(demo: Demo, *, load_start) -> dict:
     tj = jload("track", "json") or {}
     syn = jload("synthesize", "summary") or {}
     rec = jload("recognition", "summary") or {}
+    bench = benchmark_metrics(jload("benchmark", "summary"))
     ex = trk.get("expressions", {})
     runner = demo.runner
 
@@ -136,7 +165,8 @@ def demo_metrics(demo: Demo, *, load_start) -> dict:
                                               "training_roundtrip_max_px")},
         "figure4": _get(runner.results, "figure4", "summary"),
         "dataset": dataset_metrics(demo),
-        "targets": checks(dim, den, trk, tj, demo.cfg, rec),
+        "benchmark": bench,
+        "targets": checks(dim, den, trk, tj, demo.cfg, rec) + benchmark_checks(bench),
         "timings": timings,
         "reused": {k: v for k, v in runner.reused.items() if "." not in k},
         "load_average": {"start": [round(x, 2) for x in load_start],

@@ -257,6 +257,47 @@ def _pearson_table(page: Page) -> list[str]:
                    [[html.escape(e), _fmt(ap.get(e)), _fmt(lp.get(e))] for e in names], {1, 2})]
 
 
+def _benchmark_prose(page: Page) -> str:
+    if not page.m.get("benchmark"):
+        return ("<p class='na'>Not run: the peer trackers need the <code>peers</code> extra "
+                "(<code>pip install 'facemanifold[peers]'</code>).</p>")
+    t = target("benchmark_nme_ratio")
+    return ("<p>The same test frames, one at a time, went to our tracker, to dlib (HOG face "
+            "detector and its 68-point shape predictor, on every frame) and to MediaPipe "
+            "FaceMesh (in its video mode), with the process pinned to one CPU; each is scored "
+            "by the same code against the same ground truth. NME is the mean landmark error "
+            "over the ground-truth-visible points divided by the distance between the outer "
+            "eye corners, on all 68 iBUG points, on our 42 and on the points every tracker "
+            "has (<i>common</i>); a subset a tracker does not cover is n/a. Failures: frames "
+            "with no face or NME above 0.08. Target (the project's): our NME on the common "
+            f"points at most a third of the best peer's (ratio {html.escape(t.text())}). Speed: "
+            "frames per second of the tracker's own call, and how many times faster ours is. "
+            "Our tracker's detectors were trained on renders of this face; the peers were "
+            "trained on photographs of people.</p>")
+
+
+def _benchmark_table(page: Page) -> list[str]:
+    parts = []
+    for seq, s in (page.m.get("benchmark") or {}).items():
+        rows = []
+        for tname, r in s["trackers"].items():
+            fail = r.get("failure_rate_common")
+            rows.append([html.escape(tname), html.escape(str(r["points"])), _fmt(r.get("nme_68")),
+                         _fmt(r.get("nme_42")), _fmt(r.get("nme_common")),
+                         _fmt(r.get("auc_common")), _fmt(None if fail is None else 100 * fail),
+                         _fmt(r.get("rotation_err_deg")), _fmt(r.get("fps")),
+                         "" if tname == "facemanifold" else _fmt(r.get("speed_ratio_ours"))])
+        c = s["common"]
+        parts.append(f"<p><b>{html.escape(seq)}</b>: common points {html.escape(c['name'])} "
+                     f"({c['n']}); our NME / the best peer's "
+                     f"({html.escape(str(s.get('best_peer')))}): "
+                     f"{_fmt(s.get('nme_ratio_best_peer'))}</p>")
+        parts.append(_table(["tracker", "points", "NME 68", "NME 42", "NME common",
+                             "AUC@0.08 (common)", "failures % (common)", "rotation error (deg)",
+                             "frames/s", "ours x faster"], rows, set(range(2, 10))))
+    return parts
+
+
 def _synthesis_prose(page: Page) -> str:
     syn = page.m.get("synthesis") or {}
     return ("<p>Algorithm 1 walks along the learned left-blink manifold from neutral to the "
@@ -335,6 +376,14 @@ SECTIONS: tuple[Section, ...] = (
         Figure("score", "errors", "Errors frame by frame; red bands mark lost frames."),
         Figure("score", "ced", "Share of frames (y) whose normalised error is below x: higher "
                                "and further left is better."),
+    )),
+    Section("Against other trackers: dlib and MediaPipe", (
+        Prose(_benchmark_prose),
+        Checks("Benchmark"),
+        Parts(_benchmark_table),
+        Figure("benchmark", "ced", "Share of frames (y) whose NME on the common points is "
+                                   "below x, one curve per tracker: higher and further left "
+                                   "is better.", optional=True),
     )),
     Section("Making a blink from the model (Figure 11)", (
         Prose(_synthesis_prose),

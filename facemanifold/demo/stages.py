@@ -66,6 +66,20 @@ def heldout_dirs(cfg: DemoConfig) -> dict[str, str]:
     return {e: f"renders/heldout/{e}" for e in EXPRESSIONS} if cfg.heldout else {}
 
 
+def benchmark_dirs(cfg: DemoConfig) -> dict[str, str]:
+    """{sequence: render folder} the benchmark stage runs every tracker on: the demo's test
+    sequences (a sequence added here needs its render stage in the stage's deps)."""
+    return {"test": TEST_DIR}
+
+
+def peers_installed() -> bool:
+    """Whether the ``peers`` extra (dlib, its models, MediaPipe) is importable."""
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None
+               for m in ("dlib", "face_recognition_models", "mediapipe"))
+
+
 def held_out_stage(cfg: DemoConfig) -> str:
     """The stage whose ground truth is the held-out set (the test clip in quick mode)."""
     return "render_heldout" if cfg.heldout else "render_test"
@@ -267,6 +281,16 @@ def score(demo: Demo) -> dict:
     return {"success_rate": m["success_rate"]}
 
 
+def benchmark(demo: Demo) -> dict:
+    """Our tracker, dlib and MediaPipe on the same frames of the test sequences, one core."""
+    from facemanifold.evaluation.benchmark import run_benchmark
+
+    doc = run_benchmark([demo.out / d for d in benchmark_dirs(demo.cfg).values()],
+                        _folder(demo, "benchmark", "summary"), model=demo.path("train", "model"),
+                        detectors=demo.path("detectors", "detectors"))
+    return {"goal": doc["goal"], "seconds": doc["seconds"]}
+
+
 def contact_sheet(demo: Demo) -> dict:
     from facemanifold.demo.tracked_sheet import write_tracked_sheet
 
@@ -389,6 +413,10 @@ STAGES: tuple[Stage, ...] = (
                  errors="eval/tracking/errors_over_time.png",
                  pose="eval/tracking/pose_over_time.png",
                  expressions="eval/tracking/expressions_over_time.png"), _deps("track")),
+    Stage("benchmark", benchmark, "our tracker, dlib and MediaPipe on the same frames",
+          _fixed(summary="eval/benchmark/benchmark.json", table="eval/benchmark/benchmark.csv",
+                 ced="eval/benchmark/ced.png"), _deps("train", "detectors", "render_test"),
+          enabled=lambda cfg: peers_installed()),
     Stage("contact_sheet", contact_sheet, "tracked frames with landmarks and pose axes",
           _fixed(sheet="tracked_contact_sheet.png"), _deps("track")),
     Stage("synthesize", synthesize, "Algorithm 1 blink sweep (Figure 11)", _synthesis_outputs,
