@@ -23,8 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", required=True,
                    help="expression model (.npz from `facemanifold train`), or 'none' for no prior")
     p.add_argument("--prior", choices=PRIORS, default="tv",
-                   help="shape prior: the model's Tensor Voting manifolds (default), shrinkage "
-                        "PCA (eq. 13, 90%% energy) fitted to the model's training samples, or "
+                   help="shape prior: the model's Tensor Voting manifolds (default); spca: "
+                        "shrinkage PCA (eq. 13) of the model's training samples; "
+                        "pca_per_expression: one probabilistic PCA subspace per expression "
+                        "(both with their component counts validated on those samples); or "
                         "none")
     p.add_argument("--detectors", type=Path, default=None,
                    help="landmark detectors (.npz from `facemanifold train-detectors`; default: "

@@ -173,6 +173,15 @@ def checks(dim: dict, den: dict, trk: dict, tj: dict, cfg: DemoConfig,
         t = target("highest_level_reduction_vs_best_pca")
         red = d["highest_level_reduction_vs_best_pca"]
         add(t, f"{100 * red:.0f} %", t.met(red))
+        if "tv_best_vs_validated_linear" in d:
+            t = target("tv_best_vs_validated_linear")
+            best = d["tv_best_vs_validated_linear"]
+            red = d.get("highest_level_reduction_vs_validated_linear")
+            note = ("" if red is None else
+                    f"at the highest noise Tensor Voting's mean error is {100 * red:.1f} % below "
+                    "the best of them (negative: above)")
+            add(t, "yes" if best else f"no ({len(d['failures_vs_validated'])} misses)",
+                t.met(best), note=note)
     if rec and rec.get("accuracy") is not None:
         t = target("recognition_accuracy")
         add(t, round(rec["accuracy"], 3), t.met(rec["accuracy"]))

@@ -10,11 +10,17 @@ distance`` of the frontal 640 x 480 view (so the projected noise has ``sigma_px`
 per image axis). Methods: Initial (the noisy shape), Tensor Voting (eq. 11 over
 the eight manifolds: Algorithm 2 per manifold, eq. 8-9 posterior with the known
 perturbation as observation noise in Sigma), NPCA and SPCA at 90/85/75 % energy
-learned on all training samples of all expressions. Metrics on the frontal
+learned on all training samples of all expressions (the paper's), and the strongest linear
+priors, their component counts chosen per noise level by 5-fold validation on the
+training samples only (facemanifold.manifold.baselines): ``SPCA validated`` (eq. 13) and
+``PCA per expression`` (one probabilistic PCA subspace per expression, mixed by eq. 9 and
+11 like the manifolds, with the same known noise). Metrics on the frontal
 projection, against the projected truth: ``mean_px`` mean distance per point,
 ``max_px`` the largest distance among the 42 points (averaged over samples),
 ``within_2px`` percentage of points within 2 px. Targets: ``facemanifold.targets``, rows
-``tv_best_from_second_level`` and ``highest_level_reduction_vs_best_pca``.
+``tv_best_from_second_level`` and ``highest_level_reduction_vs_best_pca`` (against the
+paper's PCA variants, as in the paper) and ``tv_best_vs_validated_linear`` (against the
+validated ones).
 """
 
 from __future__ import annotations
@@ -27,12 +33,21 @@ import numpy as np
 from facemanifold.errors import InputError
 from facemanifold.evaluation._common import pyplot, save_figure, write_csv, write_json
 from facemanifold.landmarks import EXPRESSIONS
-from facemanifold.manifold.baselines import paper_baselines
+from facemanifold.manifold.baselines import (
+    PerExpressionPCA,
+    ValidatedSPCA,
+    model_samples,
+    paper_baselines,
+    validated_per_expression_pca,
+    validated_spca,
+)
 from facemanifold.targets import target
 
 COLUMNS = ["method", "noise", "mean_px", "max_px", "within_2px"]
 DEFAULT_NOISE_PX = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 TV = "Tensor Voting"
+#: the linear priors whose size is validated (not the paper's; see the module docstring)
+VALIDATED = (ValidatedSPCA.name, PerExpressionPCA.name)
 REDUCTION_TARGET = target("highest_level_reduction_vs_best_pca")
 
 
@@ -84,16 +99,21 @@ def evaluate_denoise(model, seqs, out: Path, *, noise_px=DEFAULT_NOISE_PX, repea
     X_true = np.repeat(truth, repeats, axis=0)
     proj, S0 = model.projection_, model.S0_
     baselines = paper_baselines(model.training_samples())
+    levels_mm = [float(npx) / proj.px_per_mm for npx in noise_px]
+    by_expr = model_samples(model)
+    validated = [validated_spca(by_expr, levels_mm, seed=seed),
+                 validated_per_expression_pca(by_expr, levels_mm, seed=seed)]
     rng = np.random.default_rng(seed)
     rows, t_tv = [], 0.0
-    for npx in noise_px:
-        s_mm = float(npx) / proj.px_per_mm
+    for npx, s_mm in zip(noise_px, levels_mm):
         X_noisy = X_true + rng.normal(0.0, s_mm, X_true.shape)
         t0 = time.perf_counter()
         X_tv = model.project(X_noisy, noise_mm=s_mm)
         t_tv += time.perf_counter() - t0
-        for name, X_hat in [("Initial", X_noisy), (TV, X_tv)] + [(b.name, b.project(X_noisy))
-                                                                 for b in baselines]:
+        estimates = [("Initial", X_noisy), (TV, X_tv)]
+        estimates += [(b.name, b.project(X_noisy)) for b in baselines]
+        estimates += [(v.name, v.project(X_noisy, noise_mm=s_mm)) for v in validated]
+        for name, X_hat in estimates:
             mean_px, max_px, within = _metrics(proj, S0, X_true, X_hat)
             rows.append({"method": name, "noise": float(npx), "mean_px": mean_px,
                          "max_px": max_px, "within_2px": within})
@@ -105,7 +125,11 @@ def evaluate_denoise(model, seqs, out: Path, *, noise_px=DEFAULT_NOISE_PX, repea
                      "noise_px": [float(v) for v in noise_px], "px_per_mm": proj.px_per_mm,
                      "min_activation": min_activation, "seed": seed,
                      "held_out": [str(s.path) for s in seqs],
-                     "pca_components": {b.name: b.n_components_ for b in baselines}},
+                     "pca_components": {b.name: b.n_components_ for b in baselines},
+                     "validated_components": {
+                         v.name: {f"{npx:g}": v.n_components_for(s)
+                                  for npx, s in zip(noise_px, levels_mm)} for v in validated},
+                     "validation": {v.name: v.validation.to_dict() for v in validated}},
         "rows": rows, "targets": targets,
         "tv_ms_per_frame": 1e3 * t_tv / (len(X_true) * len(noise_px)),
     }
@@ -114,14 +138,16 @@ def evaluate_denoise(model, seqs, out: Path, *, noise_px=DEFAULT_NOISE_PX, repea
     return summary
 
 
-def check_targets(rows: list[dict], levels: list[float]) -> dict:
-    """TV best on all three metrics at every level from the second; at the highest level
-    its mean error below the best PCA variant's by the ``REDUCTION_TARGET`` share."""
+def _tv_best(rows: list[dict], levels: list[float], rivals) -> tuple[bool, list[str]]:
+    """Is TV best on all three metrics at every level from the second against the methods
+    ``rivals(name)`` accepts? (and the misses, in words)."""
     best_everywhere, failures = True, []
     for lv in levels[1:]:
-        at = [r for r in rows if r["noise"] == float(lv) and r["method"] != "Initial"]
+        at = [r for r in rows if r["noise"] == float(lv)]
         tv = next(r for r in at if r["method"] == TV)
-        others = [r for r in at if r["method"] != TV]
+        others = [r for r in at if rivals(r["method"])]
+        if not others:
+            continue
         for key, better in (("mean_px", min), ("max_px", min), ("within_2px", max)):
             champion = better(others, key=lambda r, k=key: r[k])
             beaten = (tv[key] <= champion[key]) if better is min else (tv[key] >= champion[key])
@@ -129,13 +155,40 @@ def check_targets(rows: list[dict], levels: list[float]) -> dict:
                 best_everywhere = False
                 failures.append(f"{key} at {lv:g} px: {champion['method']} {champion[key]:.3f} "
                                 f"vs TV {tv[key]:.3f}")
+    return best_everywhere, failures
+
+
+def _reduction(rows: list[dict], top: float, rivals) -> float | None:
+    tv = next(r for r in rows if r["noise"] == top and r["method"] == TV)["mean_px"]
+    best = [r["mean_px"] for r in rows if r["noise"] == top and rivals(r["method"])]
+    if not best:
+        return None
+    return 1.0 - tv / min(best) if min(best) > 0 else 0.0
+
+
+def check_targets(rows: list[dict], levels: list[float]) -> dict:
+    """The paper's comparison, against its PCA variants (NPCA/SPCA at fixed energies): TV
+    best on all three metrics at every level from the second; at the highest level its
+    mean error below the best of them by the ``REDUCTION_TARGET`` share. The same two
+    against the validated linear priors (``VALIDATED``), where the rows have them."""
+    def paper(m):
+        return "PCA" in m and m not in VALIDATED
+
+    def validated(m):
+        return m in VALIDATED
+
     top = float(levels[-1])
-    tv_top = next(r for r in rows if r["noise"] == top and r["method"] == TV)["mean_px"]
-    pca_top = min(r["mean_px"] for r in rows if r["noise"] == top and "PCA" in r["method"])
-    reduction = 1.0 - tv_top / pca_top if pca_top > 0 else 0.0
-    return {"tv_best_from_second_level": best_everywhere, "failures": failures,
-            "highest_level_reduction_vs_best_pca": reduction,
-            "highest_level_target_met": REDUCTION_TARGET.met(reduction)}
+    best_everywhere, failures = _tv_best(rows, levels, paper)
+    reduction = _reduction(rows, top, paper) or 0.0
+    out = {"tv_best_from_second_level": best_everywhere, "failures": failures,
+           "highest_level_reduction_vs_best_pca": reduction,
+           "highest_level_target_met": REDUCTION_TARGET.met(reduction)}
+    if any(validated(r["method"]) for r in rows):
+        best_v, failures_v = _tv_best(rows, levels, validated)
+        out.update({"tv_best_vs_validated_linear": best_v, "failures_vs_validated": failures_v,
+                    "highest_level_reduction_vs_validated_linear":
+                        _reduction(rows, top, validated)})
+    return out
 
 
 def plot_denoise(rows: list[dict], path: Path) -> None:

@@ -12,7 +12,10 @@ Implementations:
   manifolds, eq. 8-11;
 - :class:`facemanifold.manifold.groups.GroupedPrior`: that model explaining a frame by
   one face expression plus one eye action;
-- :class:`SubspacePrior`: shrinkage PCA (eq. 13), the paper's linear baseline;
+- :class:`SubspacePrior`: shrinkage PCA (eq. 13), the paper's linear baseline, at a fixed
+  energy or with its component count validated per noise level;
+- :class:`facemanifold.manifold.baselines.PerExpressionPCA`: one probabilistic PCA subspace
+  per expression (the linear counterpart of the manifolds; grouped like them);
 - :class:`NoPrior`: X^ = X~.
 
 Priors without posteriors or coordinates (the last two) report NaN for them.
@@ -121,17 +124,37 @@ class NoPrior:
 
 class SubspacePrior:
     """The shrinkage-PCA baseline as a prior (eq. 13, Gu & Kanade 2006): ``X_hat`` is the
-    SPCA estimate of X~ from PCA of ``samples`` (n, 126) at ``energy``; no posteriors or
-    L (NaN). The linear alternative to the manifold prior."""
+    SPCA estimate of X~ from PCA of ``samples`` (n, 126) at ``energy``, or from ``pca`` (any
+    fitted estimator with ``project(X, noise_mm=)``, e.g. the validated SPCA of
+    :meth:`validated`); no posteriors or L (NaN). The linear alternative to the manifold
+    prior."""
 
-    def __init__(self, samples: np.ndarray, *, energy: float = 0.9,
-                 expressions: tuple[str, ...] = EXPRESSIONS) -> None:
+    def __init__(self, samples: np.ndarray | None = None, *, energy: float = 0.9,
+                 expressions: tuple[str, ...] = EXPRESSIONS, pca=None) -> None:
         from facemanifold.manifold.baselines import PCABaseline
 
-        self.pca = PCABaseline(energy=energy, shrinkage=True).fit(samples)
+        if pca is None:
+            if samples is None:
+                raise ValueError("SubspacePrior: give samples or a fitted pca")
+            pca = PCABaseline(energy=energy, shrinkage=True).fit(samples)
+        self.pca = pca
         self.expressions = tuple(expressions)
 
+    @classmethod
+    def validated(cls, samples: dict[str, np.ndarray], *, noise_mm=None,
+                  expressions: tuple[str, ...] = EXPRESSIONS) -> SubspacePrior:
+        """SPCA of the training samples (expression -> (n_e, 126) in frame order) whose
+        component count is the one 5-fold validation on them chose for the frame's noise
+        level (``noise_mm``: the validated levels, default
+        ``facemanifold.manifold.baselines.TRACKER_NOISE_MM``)."""
+        from facemanifold.manifold.baselines import TRACKER_NOISE_MM, validated_spca
+
+        pca = validated_spca(samples, TRACKER_NOISE_MM if noise_mm is None else noise_mm)
+        return cls(pca=pca, expressions=expressions)
+
     def infer(self, X_tilde: np.ndarray, *, noise_mm: float | None = None) -> Inference:
-        """X~ (126,) -> :class:`Inference` with the eq. 13 estimate (``noise_mm`` ignored)."""
+        """X~ (126,) -> :class:`Inference` with the eq. 13 estimate (``noise_mm`` picks the
+        validated component count; a fixed-energy SPCA ignores it)."""
         X = np.asarray(X_tilde, dtype=float).ravel()
-        return Inference(X_hat=self.pca.project(X), **_no_coordinates(len(self.expressions)))
+        return Inference(X_hat=self.pca.project(X, noise_mm=noise_mm),
+                         **_no_coordinates(len(self.expressions)))

@@ -31,8 +31,9 @@ from __future__ import annotations
 import importlib
 
 #: shape priors ``track_video`` / ``load_prior`` accept: the model's Tensor Voting
-#: manifolds, shrinkage PCA (eq. 13) fitted to the model's training samples, or none
-PRIORS = ("tv", "spca", "none")
+#: manifolds, shrinkage PCA (eq. 13) of the model's training samples, one PCA subspace per
+#: expression (both sized by validation on those samples), or none
+PRIORS = ("tv", "spca", "pca_per_expression", "none")
 #: default cap on detector training frames (evenly spaced over all render folders)
 DETECTOR_TRAINING_FRAMES = 1000
 

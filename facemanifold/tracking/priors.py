@@ -9,6 +9,7 @@ import numpy as np
 
 from facemanifold.errors import FileFormatError, InputError
 from facemanifold.landmarks import N_LANDMARKS
+from facemanifold.manifold.baselines import model_samples, validated_per_expression_pca
 from facemanifold.manifold.prior import NoPrior, SubspacePrior
 from facemanifold.tracking import PRIORS
 
@@ -17,14 +18,18 @@ def load_prior(model: str | os.PathLike | None, kind: str = "tv"):
     """The prior of ``kind`` (one of ``PRIORS``) from the model file ``model``.
 
     ``None``/``'none'`` (or ``kind='none'``) -> NoPrior; else ``ExpressionModel.load(path)``
-    (``kind='tv'``) or shrinkage PCA fitted to that model's training samples
-    (``kind='spca'``). Returns (prior, the model's neutral shape (42, 3) mm or None).
+    (``kind='tv'``), shrinkage PCA of that model's training samples with its component count
+    validated per noise level on them (``kind='spca'``), or one probabilistic PCA subspace
+    per expression, validated the same way (``kind='pca_per_expression'``; the tracker
+    groups it like the manifolds). Returns (prior, the model's neutral shape (42, 3) mm or
+    None).
     """
     if kind not in PRIORS:
         raise InputError(f"unknown prior {kind!r}; expected one of {PRIORS}")
     if model is None or str(model).lower() == "none":
-        if kind == "spca":
-            raise InputError("the SPCA prior is fitted to a model's training samples: pass --model")
+        if kind not in ("tv", "none"):
+            raise InputError(f"the {kind} prior is fitted to a model's training samples: "
+                             "pass --model")
         return NoPrior(), None
     path = Path(model)
     if not path.is_file():
@@ -38,5 +43,7 @@ def load_prior(model: str | os.PathLike | None, kind: str = "tv"):
     if kind == "none":
         return NoPrior(), S0
     if kind == "spca":
-        return SubspacePrior(m.training_samples(), expressions=m.expressions), S0
+        return SubspacePrior.validated(model_samples(m), expressions=m.expressions), S0
+    if kind == "pca_per_expression":
+        return validated_per_expression_pca(model_samples(m), S0=S0), S0
     return m, S0

@@ -55,6 +55,7 @@ import numpy as np
 
 from facemanifold.errors import InputError
 from facemanifold.geometry import project_head, rotation_to_euler, rotation_to_rodrigues
+from facemanifold.manifold.baselines import PerExpressionPCA
 from facemanifold.manifold.groups import GroupedPrior
 from facemanifold.manifold.model import ExpressionModel
 from facemanifold.manifold.prior import Inference, NoPrior, Prior
@@ -120,7 +121,8 @@ class TrackerConfig:
     #: weight in eq. 10 of the regressor-placed upper lids (relative to a detection)
     lid_pose_weight: float = 0.0
     #: explain each frame by one face expression plus one eye action (closing, blinks):
-    #: an :class:`~facemanifold.manifold.model.ExpressionModel` prior is wrapped in
+    #: an :class:`~facemanifold.manifold.model.ExpressionModel` or
+    #: :class:`~facemanifold.manifold.baselines.PerExpressionPCA` prior is wrapped in
     #: :class:`~facemanifold.manifold.groups.GroupedPrior`; other priors are used as given
     expression_groups: bool = True
 
@@ -210,7 +212,8 @@ class Tracker:
                              f"{surface.n_landmarks}")
         self.config = config or TrackerConfig()
         _check_config(self.config)
-        if self.config.expression_groups and isinstance(prior, ExpressionModel):
+        if self.config.expression_groups and isinstance(prior, (ExpressionModel,
+                                                                 PerExpressionPCA)):
             prior = GroupedPrior(prior)
         self.prior = prior
         self.n_expr = len(prior.expressions)

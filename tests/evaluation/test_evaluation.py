@@ -88,8 +88,15 @@ def test_evaluate_denoise(trained, renders, tmp_path):
     assert doc["protocol"]["true_shapes"] == 40 and doc["protocol"]["noisy_samples_per_level"] == 80
     methods = {r["method"] for r in doc["rows"]}
     assert methods == {"Initial", "Tensor Voting", "NPCA 90%", "NPCA 85%", "NPCA 75%",
-                       "SPCA 90%", "SPCA 85%", "SPCA 75%"}
+                       "SPCA 90%", "SPCA 85%", "SPCA 75%", "SPCA validated",
+                       "PCA per expression"}
     assert doc["targets"]["tv_best_from_second_level"]
+    assert "tv_best_vs_validated_linear" in doc["targets"]
+    chosen = doc["protocol"]["validated_components"]
+    assert set(chosen) == {"SPCA validated", "PCA per expression"}
+    assert list(chosen["SPCA validated"]) == ["0.5", "2", "5"]
+    val = doc["protocol"]["validation"]["SPCA validated"]
+    assert val["folds"] == 5 and len(val["errors_mm"]) == 3
     assert (tmp_path / "denoise.png").stat().st_size > 0
     # training folders are refused as held-out data
     assert main(["evaluate", "denoise", str(trained), str(train[0]), "--out", str(tmp_path / "x")]) == 1

@@ -20,11 +20,18 @@ def model():
 
 
 def _priors(model):
+    from facemanifold.manifold.baselines import model_samples, validated_per_expression_pca
+
+    by_expr = model_samples(model)
+    per_expr = validated_per_expression_pca(by_expr, S0=model.neutral_shape)
     return {"model": model, "grouped": GroupedPrior(model),
-            "spca": SubspacePrior(model.training_samples()), "none": NoPrior()}
+            "spca": SubspacePrior(model.training_samples()),
+            "spca_validated": SubspacePrior.validated(by_expr), "none": NoPrior(),
+            "pca_per_expression": per_expr, "pca_grouped": GroupedPrior(per_expr)}
 
 
-@pytest.mark.parametrize("kind", ["model", "grouped", "spca", "none"])
+@pytest.mark.parametrize("kind", ["model", "grouped", "spca", "spca_validated", "none",
+                                  "pca_per_expression", "pca_grouped"])
 def test_every_prior_implements_the_protocol(model, kind):
     prior = _priors(model)[kind]
     assert isinstance(prior, Prior)
@@ -36,7 +43,7 @@ def test_every_prior_implements_the_protocol(model, kind):
         assert inf.X_hat.shape == (126,)
         for a in (inf.posterior, inf.L, inf.L_scaled, inf.activation):
             assert a.shape == (8,)
-    if kind in ("spca", "none"):  # no posteriors or coordinates
+    if kind in ("spca", "spca_validated", "none"):  # no posteriors or coordinates
         assert np.all(np.isnan(inf.posterior)) and np.all(np.isnan(inf.activation))
         assert np.array_equal(inf.X_hat, X) == (kind == "none")
     else:
@@ -44,7 +51,7 @@ def test_every_prior_implements_the_protocol(model, kind):
     if kind == "model":  # the paper's activation: posterior x L / L_max
         np.testing.assert_array_equal(inf.activation, inf.posterior * inf.L_scaled)
         assert inf.X_per_expression.shape == (8, 126) and inf.log_likelihood.shape == (8,)
-    if kind == "grouped":
+    if kind in ("grouped", "pca_grouped"):
         assert inf.group_posterior.shape == (8,)
         np.testing.assert_array_equal(inf.activation, inf.group_posterior * inf.L_scaled)
 

@@ -279,7 +279,8 @@ def test_ray_aware_inference_ignores_depth_along_the_rays(setup):
 
 
 def test_load_prior_kinds(tmp_path):
-    """--prior tv|spca|none: the SPCA baseline is fitted to the model's training samples."""
+    """--prior tv|spca|pca_per_expression|none: the linear baselines are fitted to the
+    model's training samples, their component counts validated on them."""
     from _manifold_fixtures import synthetic_model
 
     from facemanifold.errors import InputError
@@ -300,8 +301,15 @@ def test_load_prior_kinds(tmp_path):
     assert isinstance(none, NoPrior)
     with pytest.raises(InputError, match="unknown prior"):
         load_prior(path, "pca")
-    with pytest.raises(InputError, match="SPCA"):
-        load_prior("none", "spca")
+    assert spca.infer(X, noise_mm=0.1).X_hat.shape == (126,)  # the count of that noise
+    per, _ = load_prior(path, "pca_per_expression")
+    from facemanifold.manifold.baselines import PerExpressionPCA
+
+    assert isinstance(per, PerExpressionPCA) and per.validation is not None
+    assert per.infer(X, noise_mm=0.3).expression == "joy"
+    for kind in ("spca", "pca_per_expression"):
+        with pytest.raises(InputError, match=f"the {kind} prior"):
+            load_prior("none", kind)
 
 
 class PublicOnlyPrior:
@@ -343,7 +351,7 @@ def test_tracker_takes_any_prior_implementing_the_protocol(setup):
         Tracker(det, surf, test.K, NotAPrior())
 
 
-def test_expression_groups_wraps_only_an_expression_model(setup):
+def test_expression_groups_wraps_the_expression_model_and_per_expression_pca(setup):
     from _manifold_fixtures import synthetic_model
 
     from facemanifold.manifold.groups import GroupedPrior
@@ -358,6 +366,11 @@ def test_expression_groups_wraps_only_an_expression_model(setup):
     assert Tracker(det, surf, test.K, given).prior is given
     spca = SubspacePrior(model.training_samples())
     assert Tracker(det, surf, test.K, spca).prior is spca
+    from facemanifold.manifold.baselines import PerExpressionPCA, model_samples
+
+    per = PerExpressionPCA(n_components=2).fit(model_samples(model))
+    grouped = Tracker(det, surf, test.K, per).prior
+    assert isinstance(grouped, GroupedPrior) and grouped.model is per
 
 
 def test_tracks_with_other_settings(setup):
