@@ -1,8 +1,9 @@
-"""Prior comparison: the tracker with the Tensor Voting prior, the SPCA prior and no
-prior, on a rendered test video, on its occluder version and with added image noise.
+"""Prior comparison: the tracker with the Tensor Voting prior, the validated SPCA prior,
+the per-expression PCA prior and no prior, on a rendered test video, on its occluder
+version and with added image noise.
 
     .venv/bin/python scripts/compare_tracking.py RENDER_DIR --model MODEL.npz --out DIR \
-        [--occluder OCCLUDER_RENDER_DIR] [--noise 8] [--priors tv,spca,none]
+        [--occluder OCCLUDER_RENDER_DIR] [--noise 8] [--priors tv,spca,pca_per_expression,none]
 
 Each condition is tracked with ``facemanifold track`` (pixels only) and scored with
 ``facemanifold evaluate tracking`` against its render's ground truth. The noisy video is
@@ -31,9 +32,10 @@ from facemanifold.evaluation.tracking import evaluate_tracking  # noqa: E402
 from facemanifold.io.atomic import write_json, write_text  # noqa: E402
 from facemanifold.tracking import track_video  # noqa: E402
 
-COLUMNS = ("condition", "prior", "lost_frames", "mean_px", "p95_px", "rotation_deg",
-           "translation_mm", "accuracy", "min_pearson_activation", "blink_f1_left",
-           "blink_f1_right", "fps")
+COLUMNS = ("condition", "prior", "lost_frames", "mean_px", "p95_px", "mean_3d_mm",
+           "rotation_deg", "translation_mm", "accuracy", "accuracy_all_frames",
+           "min_pearson_activation", "min_pearson_graded", "activation_mae_graded",
+           "blink_f1_left", "blink_f1_right", "fps")
 
 
 def noisy_copy(render: Path, out: Path, sigma: float, seed: int = 0) -> Path:
@@ -58,12 +60,17 @@ def noisy_copy(render: Path, out: Path, sigma: float, seed: int = 0) -> Path:
 def row_of(condition: str, prior: str, summary: dict, m: dict) -> dict:
     ex = m["expressions"]
     pear = [v for v in (ex.get("pearson_activation") or {}).values() if v is not None]
+    graded = [v for v in (ex.get("pearson_activation_graded") or {}).values() if v is not None]
     blink = ex.get("blink") or {}
     return {
         "condition": condition, "prior": prior, "lost_frames": m["lost_frames"],
         "mean_px": m["landmarks_2d_px"]["mean"], "p95_px": m["landmarks_2d_px"]["p95"],
+        "mean_3d_mm": m["landmarks_3d_mm"]["mean"],
         "rotation_deg": m["rotation_deg"]["mean"], "translation_mm": m["translation_mm"]["mean"],
-        "accuracy": ex.get("accuracy"), "min_pearson_activation": min(pear) if pear else None,
+        "accuracy": ex.get("accuracy"), "accuracy_all_frames": ex.get("accuracy_all_frames"),
+        "min_pearson_activation": min(pear) if pear else None,
+        "min_pearson_graded": min(graded) if graded else None,
+        "activation_mae_graded": ex.get("activation_mae_graded_mean"),
         "blink_f1_left": (blink.get("left") or {}).get("f1"),
         "blink_f1_right": (blink.get("right") or {}).get("f1"),
         "fps": summary.get("tracking_fps"),
@@ -80,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--occluder", type=Path, default=None, help="render folder with the occluder")
     ap.add_argument("--noise", type=float, default=8.0,
                     help="image noise sigma, grey levels (0: skip; default %(default)s)")
-    ap.add_argument("--priors", default="tv,spca,none")
+    ap.add_argument("--priors", default="tv,spca,pca_per_expression,none")
     ap.add_argument("--max-frames", type=int, default=None)
     args = ap.parse_args(argv)
     detectors = args.detectors or args.model.parent / "detectors.npz"

@@ -47,6 +47,25 @@ def test_shipped_spec_loads_and_is_sane(path):
     assert np.all((uv > 0) & (uv < [spec.camera.width, spec.camera.height]))
 
 
+def test_tuning_and_test_sequences_differ_and_carry_graded_activations():
+    """dev.toml (tuning) is neither test sequence; test_alt and dev play every face
+    expression at partial levels (0.2-0.95) on more than a few frames, and slow ramps."""
+    specs = {n: load_spec(SCENES / f"{n}.toml") for n in ("dev", "test", "test_alt")}
+    A = {n: s.activations() for n, s in specs.items()}
+    assert not np.array_equal(A["dev"][:330], A["test"]) and not np.array_equal(
+        A["dev"][:330], A["test_alt"][:330])
+    assert not np.allclose(specs["dev"].euler_deg()[:330], specs["test"].euler_deg())
+    for n in ("dev", "test_alt"):
+        for k, e in enumerate(EXPRESSIONS[:6]):  # the face expressions and eyes_close
+            partial = (A[n][:, k] >= 0.2) & (A[n][:, k] < 0.95)
+            assert partial.sum() >= 15, (n, e)
+    # test_alt's graded part ramps slower than test.toml's events
+    slope = lambda a: np.abs(np.diff(a, axis=0)).max(axis=0)[:5]  # the face expressions
+    assert slope(A["test_alt"][330:]).max() < 0.13 < 0.18 < slope(A["test"]).min()
+    # the first 330 frames of test_alt are the events they always were
+    assert specs["test_alt"].frames > 330
+
+
 @pytest.mark.parametrize("expr", EXPRESSIONS)
 def test_training_spec_is_frontal_neutral_apex_neutral(expr):
     spec = load_spec(SCENES / "train" / f"{expr}.toml")

@@ -28,13 +28,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from facemanifold.demo import run_demo
+    from facemanifold.demo.metrics import summary_lines
 
     m = run_demo(args.out, quick=args.quick, force=args.force, quality=args.quality)
-    t = m["tracking"]
-    checks = [c for c in m["targets"] if c["passed"] is not None]
-    print(f"[demo] tracking: {t['mean_px']} px mean, rotation {t['rot_err_deg']} deg, "
-          f"expression accuracy {t['expr_accuracy']}, {t['fps']} frames/s")
-    print(f"[demo] checks passed: {sum(c['passed'] for c in checks)}/{len(checks)}; "
-          f"stages {m['timings'].get('total')} s, this run {m['this_run_wall_s']} s")
+    for line in summary_lines(m):
+        print(f"[demo] {line}")
     print(f"[demo] report: {Path(args.out) / 'report.html'}")
     return 0

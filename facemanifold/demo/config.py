@@ -15,6 +15,7 @@ class DemoConfig:
     resolution: tuple[int, int] | None = None  # None: the specs' own (640x480)
     train_frames: int = 40  # per training sequence
     test_frames: int = 330
+    test_alt_frames: int | None = None  # scenes/test_alt.toml's frames; None: its own length
     views_frames: int = 544  # scenes/views.toml's own length; fewer: retimed
     heldout: bool = True
     detector_frames: int = 1000  # at most this many training and views frames, evenly spaced
@@ -31,7 +32,7 @@ class DemoConfig:
         if not quick:
             return cls(quality=quality or "preview")
         return cls(quick=True, quality=quality or "preview", resolution=(320, 240),
-                   train_frames=12, test_frames=90, views_frames=80, heldout=False,
+                   train_frames=12, test_frames=90, test_alt_frames=90, views_frames=80, heldout=False,
                    detector_frames=150, noise_px=(1.0, 3.0, 5.0), repeats=3, per_expression=6,
                    sigma_factors=(), synth_frames=10, dataset_items=4)
 

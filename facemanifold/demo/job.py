@@ -15,6 +15,7 @@ from facemanifold.demo.metrics import demo_metrics
 from facemanifold.demo.stage_cache import StageRunner
 from facemanifold.demo.stages import (
     STAGES,
+    TEST_ALT_DIR,
     TEST_DIR,
     heldout_dirs,
     stage_outputs,
@@ -55,6 +56,10 @@ class Demo:
     @property
     def test_dir(self) -> Path:
         return self.out / TEST_DIR
+
+    @property
+    def test_alt_dir(self) -> Path:
+        return self.out / TEST_ALT_DIR
 
     @property
     def heldout_dirs(self) -> list[Path]:

@@ -81,6 +81,60 @@ def dataset_metrics(demo: Demo) -> dict:
             "workers": run.get("workers")}
 
 
+def tracking_summary(trk: dict, tj: dict) -> dict:
+    """One test sequence's block of metrics.json (``tracking``, ``tracking_alt``) from its
+    ``evaluate tracking`` metrics ``trk`` and its ``track.json`` ``tj`` (empty: not run)."""
+    ex = trk.get("expressions", {})
+    return {
+        "mean_px": _get(trk, "landmarks_2d_px", "mean"),
+        "p95_px": _get(trk, "landmarks_2d_px", "p95"),
+        "nme": _get(trk, "nme_outer_eye", "mean"),
+        "rot_err_deg": _get(trk, "rotation_deg", "mean"),
+        "trans_err_mm": _get(trk, "translation_mm", "mean"),
+        "expr_accuracy": ex.get("accuracy"),
+        "expr_accuracy_all_frames": ex.get("accuracy_all_frames"),
+        "L_pearson": ex.get("pearson_L", {}),
+        "activation_pearson": ex.get("pearson_activation", {}),
+        "activation_pearson_graded": ex.get("pearson_activation_graded", {}),
+        "activation_mae": ex.get("activation_mae_mean"),
+        "activation_mae_graded": ex.get("activation_mae_graded_mean"),
+        "blink_f1": {eye: _get(ex, "blink", eye, "f1") for eye in ("left", "right")},
+        "fps": tj.get("tracking_fps"),
+        "success_rate": trk.get("success_rate"),
+        "lost_frames": trk.get("lost_frames"),
+        "frames": trk.get("frames"),
+        "landmarks_3d_mm": _get(trk, "landmarks_3d_mm", "mean"),
+        "landmarks_3d_p95_mm": _get(trk, "landmarks_3d_mm", "p95"),
+        "auc_nme_0.08": _get(trk, "nme_outer_eye", "auc_at_0.08"),
+    }
+
+
+def _num(v, fmt: str) -> str:
+    return "n/a" if v is None else format(v, fmt)
+
+
+def summary_lines(m: dict) -> list[str]:
+    """The demo's closing lines: per test sequence its headline figures, then the checks
+    and times (from metrics.json's dict ``m``)."""
+    lines = []
+    for name, key in (("test", "tracking"), ("test_alt", "tracking_alt")):
+        t = m.get(key) or {}
+        if t.get("frames") is None:
+            continue
+        lines.append(
+            f"{name}: 2-D {_num(t.get('mean_px'), '.2f')} px mean, 3-D "
+            f"{_num(t.get('landmarks_3d_mm'), '.2f')} mm mean / "
+            f"{_num(t.get('landmarks_3d_p95_mm'), '.2f')} mm p95, rotation "
+            f"{_num(t.get('rot_err_deg'), '.2f')} deg, expression accuracy "
+            f"{_num(t.get('expr_accuracy_all_frames'), '.3f')} all frames / "
+            f"{_num(t.get('expr_accuracy'), '.3f')} clear, activation error where on "
+            f"{_num(t.get('activation_mae_graded'), '.3f')}, {_num(t.get('fps'), '.1f')} frames/s")
+    checks = [c for c in m.get("targets", []) if c["passed"] is not None]
+    lines.append(f"checks passed: {sum(c['passed'] for c in checks)}/{len(checks)}; stages "
+                 f"{m.get('timings', {}).get('total')} s, this run {m.get('this_run_wall_s')} s")
+    return lines
+
+
 def demo_metrics(demo: Demo, *, load_start) -> dict:
     """metrics.json (``timings``: seconds of each stage when it last ran; ``total`` their
     sum is added by :meth:`Demo.run <facemanifold.demo.job.Demo.run>`, with
@@ -99,26 +153,11 @@ def demo_metrics(demo: Demo, *, load_start) -> dict:
     tj = jload("track", "json") or {}
     syn = jload("synthesize", "summary") or {}
     rec = jload("recognition", "summary") or {}
-    ex = trk.get("expressions", {})
     runner = demo.runner
 
-    tracking = {
-        "mean_px": _get(trk, "landmarks_2d_px", "mean"),
-        "p95_px": _get(trk, "landmarks_2d_px", "p95"),
-        "nme": _get(trk, "nme_outer_eye", "mean"),
-        "rot_err_deg": _get(trk, "rotation_deg", "mean"),
-        "trans_err_mm": _get(trk, "translation_mm", "mean"),
-        "expr_accuracy": ex.get("accuracy"),
-        "L_pearson": ex.get("pearson_L", {}),
-        "activation_pearson": ex.get("pearson_activation", {}),
-        "blink_f1": {eye: _get(ex, "blink", eye, "f1") for eye in ("left", "right")},
-        "fps": tj.get("tracking_fps"),
-        "success_rate": trk.get("success_rate"),
-        "lost_frames": trk.get("lost_frames"),
-        "frames": trk.get("frames"),
-        "landmarks_3d_mm": _get(trk, "landmarks_3d_mm", "mean"),
-        "auc_nme_0.08": _get(trk, "nme_outer_eye", "auc_at_0.08"),
-    }
+    tracking = tracking_summary(trk, tj)
+    trk_alt = jload("score_test_alt", "metrics") or {}
+    tj_alt = jload("track_test_alt", "json") or {}
     timings = {k: round(v, 3) for k, v in runner.timings.items() if "." not in k}
     return {
         "format": "facemanifold.demo", "version": 1,
@@ -128,6 +167,7 @@ def demo_metrics(demo: Demo, *, load_start) -> dict:
         "denoise": [{k: r[k] for k in ("method", "noise", "mean_px", "max_px", "within_2px")}
                     for r in den.get("rows", [])],
         "tracking": tracking,
+        "tracking_alt": tracking_summary(trk_alt, tj_alt),
         "recognition": {"accuracy": rec.get("accuracy"),
                         "spearman": {r["expression"]: r.get("spearman")
                                      for r in rec.get("rows", [])}},
@@ -136,7 +176,7 @@ def demo_metrics(demo: Demo, *, load_start) -> dict:
                                               "training_roundtrip_max_px")},
         "figure4": _get(runner.results, "figure4", "summary"),
         "dataset": dataset_metrics(demo),
-        "targets": checks(dim, den, trk, tj, demo.cfg, rec),
+        "targets": checks(dim, den, trk, tj, demo.cfg, rec, alt=(trk_alt, tj_alt)),
         "timings": timings,
         "reused": {k: v for k, v in runner.reused.items() if "." not in k},
         "load_average": {"start": [round(x, 2) for x in load_start],
@@ -148,15 +188,17 @@ def demo_metrics(demo: Demo, *, load_start) -> dict:
 
 
 def checks(dim: dict, den: dict, trk: dict, tj: dict, cfg: DemoConfig,
-           rec: dict | None = None) -> list[dict]:
+           rec: dict | None = None, *, alt: tuple[dict, dict] | None = None) -> list[dict]:
     """The checks the report lists: group, name, value, target text, passed (None: no
-    target), note, and the target's source ("paper" or "project") and reference."""
+    target), note, and the target's source ("paper" or "project") and reference. ``trk``,
+    ``tj``: the test sequence's tracking metrics and track.json; ``alt``: the same of the
+    second test sequence (its checks in the group ``ALT_GROUP``)."""
     width = cfg.width_px
     out: list[dict] = []
 
     def add(t: Target, value, passed, *, item: str | None = None, text: str | None = None,
-            note: str = "") -> None:
-        out.append({"group": t.group, "name": t.label.format(item), "value": value,
+            note: str = "", group: str | None = None) -> None:
+        out.append({"group": group or t.group, "name": t.label.format(item), "value": value,
                      "target": t.text(width) if text is None else text,
                      "passed": None if passed is None else bool(passed), "note": note,
                      "source": t.source, "reference": t.reference})
@@ -185,36 +227,61 @@ def checks(dim: dict, den: dict, trk: dict, tj: dict, cfg: DemoConfig,
     if rec and rec.get("accuracy") is not None:
         t = target("recognition_accuracy")
         add(t, round(rec["accuracy"], 3), t.met(rec["accuracy"]))
-    if trk:
-        lm = trk["landmarks_2d_px"]
-        scaled = "" if width in (None, REFERENCE_WIDTH_PX) else \
-            f" (scaled to this {width}-px-wide video)"
-        if lm.get("mean") is not None:
-            for name, v in (("landmarks_2d_mean_px", lm["mean"]), ("landmarks_2d_p95_px", lm["p95"])):
-                t = target(name)
-                add(t, round(v, 2), t.met(v, width), text=t.text(width) + scaled)
-        t = target("lost_frames")
-        add(t, trk["lost_frames"], t.met(trk["lost_frames"]))
-        rot = trk["rotation_deg"].get("mean")
-        if rot is not None:
-            t = target("rotation_mean_deg")
-            add(t, round(rot, 2), t.met(rot))
-        ex = trk.get("expressions", {})
-        acc = ex.get("accuracy")
-        t = target("expression_accuracy")
-        add(t, None if acc is None else round(acc, 3), None if acc is None else t.met(acc))
-        t = target("activation_pearson")
-        for expr, r in (ex.get("pearson_activation") or ex.get("pearson_L") or {}).items():
-            if r is not None:  # None: the expression is absent from the test clip
-                add(t, round(r, 3), t.met(r), item=expr)
-        t = target("blink_f1")
-        for eye in ("left", "right"):
-            f1 = (ex.get("blink", {}).get(eye) or {}).get("f1")
-            if f1 is not None:
-                add(t, round(f1, 3), t.met(f1), item=eye)
-        fps = tj.get("tracking_fps")
-        if fps is not None:
-            t = target("tracking_fps")
-            add(t, round(fps, 1), t.met(fps),
-                note="the machine's load average is listed beside the timings")
+    _tracking_checks(add, trk, tj, width, "Tracking")
+    if alt is not None:
+        _tracking_checks(add, alt[0], alt[1], width, ALT_GROUP)
     return out
+
+
+#: the check group of the second test sequence (scenes/test_alt.toml)
+ALT_GROUP = "Tracking: test_alt"
+
+
+def _tracking_checks(add, trk: dict, tj: dict, width: int | None, group: str) -> None:
+    """One test sequence's tracking checks, in ``group``."""
+    if not trk:
+        return
+    lm = trk["landmarks_2d_px"]
+    scaled = "" if width in (None, REFERENCE_WIDTH_PX) else \
+        f" (scaled to this {width}-px-wide video)"
+    if lm.get("mean") is not None:
+        for name, v in (("landmarks_2d_mean_px", lm["mean"]), ("landmarks_2d_p95_px", lm["p95"])):
+            t = target(name)
+            add(t, round(v, 2), t.met(v, width), text=t.text(width) + scaled, group=group)
+    t = target("lost_frames")
+    add(t, trk["lost_frames"], t.met(trk["lost_frames"]), group=group)
+    rot = trk["rotation_deg"].get("mean")
+    if rot is not None:
+        t = target("rotation_mean_deg")
+        add(t, round(rot, 2), t.met(rot), group=group)
+    ex = trk.get("expressions", {})
+    acc = ex.get("accuracy")
+    t = target("expression_accuracy")
+    add(t, None if acc is None else round(acc, 3), None if acc is None else t.met(acc),
+        group=group)
+    acc = ex.get("accuracy_all_frames")
+    if acc is not None:
+        t = target("expression_accuracy_all_frames")
+        add(t, round(acc, 3), t.met(acc), group=group)
+    t = target("activation_pearson")
+    for expr, r in (ex.get("pearson_activation") or ex.get("pearson_L") or {}).items():
+        if r is not None:  # None: the expression is absent from the test clip
+            add(t, round(r, 3), t.met(r), item=expr, group=group)
+    t = target("activation_pearson_graded")
+    for expr, r in (ex.get("pearson_activation_graded") or {}).items():
+        if r is not None:  # None: too few frames with the expression on
+            add(t, round(r, 3), t.met(r), item=expr, group=group)
+    mae = ex.get("activation_mae_graded_mean")
+    if mae is not None:
+        t = target("activation_mae_graded")
+        add(t, round(mae, 3), t.met(mae), group=group)
+    t = target("blink_f1")
+    for eye in ("left", "right"):
+        f1 = (ex.get("blink", {}).get(eye) or {}).get("f1")
+        if f1 is not None:
+            add(t, round(f1, 3), t.met(f1), item=eye, group=group)
+    fps = tj.get("tracking_fps")
+    if fps is not None:
+        t = target("tracking_fps")
+        add(t, round(fps, 1), t.met(fps), group=group,
+            note="the machine's load average is listed beside the timings")

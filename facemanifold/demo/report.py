@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from facemanifold.demo.metrics import ALT_GROUP
 from facemanifold.evaluation.dimensionality import PAPER_TABLE1
 from facemanifold.io.atomic import write_text
 from facemanifold.targets import target
@@ -182,11 +183,15 @@ def _denoise_prose(page: Page) -> str:
     return ("<p>True face shapes from sequences not used for training were disturbed with "
             "random noise of growing size (x axis, pixels), then cleaned by projecting them "
             "onto the learned manifolds (Tensor Voting, thick black line) or onto PCA "
-            "models (NPCA/SPCA at 90/85/75 % energy). Lower error and more points within "
-            "2 px is better. Targets: the manifolds are best on all three measures from the "
-            f"second noise level on (the paper's finding, {html.escape(best.reference)}), "
-            f"and at the highest level at least {red.shown()} below the best PCA (the "
-            "project's).</p>")
+            "models: the paper's NPCA/SPCA at 90/85/75 % energy, and the strongest linear "
+            "priors, sized by 5-fold validation on the training shapes at each noise level "
+            "(<i>SPCA validated</i>; <i>PCA per expression</i>: one probabilistic PCA "
+            "subspace per expression, mixed like the manifolds). Lower error and more points "
+            "within 2 px is better. Targets: the manifolds are best on all three measures "
+            "from the second noise level on against the paper's PCA variants (the paper's "
+            f"finding, {html.escape(best.reference)}) and against the validated ones (the "
+            f"project's), and at the highest level at least {red.shown()} below the best of "
+            "the paper's PCA variants (the project's).</p>")
 
 
 def _denoise_table(page: Page) -> list[str]:
@@ -210,51 +215,102 @@ def _recognition_prose(page: Page) -> str:
             "tracker's below.</p>")
 
 
+def _overlay_link(page: Page, stage: str) -> str:
+    overlay = page.path(stage, "overlay")
+    if overlay is None or not overlay.is_file():
+        return "<span class='na'>overlay.mp4 not produced</span>"
+    rel = page.outputs[stage]["overlay"]
+    return f"<a href='{rel}'>{rel}</a>"
+
+
 def _tracking_prose(page: Page) -> str:
-    overlay = page.path("track", "overlay")
-    link = (f"<a href='{page.outputs['track']['overlay']}'>{page.outputs['track']['overlay']}</a>"
-            if overlay is not None and overlay.is_file()
-            else "<span class='na'>overlay.mp4 not produced</span>")
     mean, p95 = target("landmarks_2d_mean_px"), target("landmarks_2d_p95_px")
     lost, rot = target("lost_frames"), target("rotation_mean_deg")
     lost_text = "no lost frame" if lost.value == 0 else f"at most {lost.value} lost frames"
-    return ("<p>The tracker saw only the video's pixels, the camera calibration and the "
-            "neutral face mesh; the ground truth was used for scoring only. The tracked "
-            f"video with landmarks, head direction and expression bars: {link} (next to "
-            "this report). Targets (the project's, for a 640-px-wide video like the paper's "
-            f"evaluation images): mean landmark error &le; {mean.value:g} px, 95 % of errors "
-            f"&le; {p95.value:g} px, {lost_text}, head rotation error &le; "
-            f"{rot.value:g}&deg;.</p>")
+    return ("<p>The tracker saw only the videos' pixels, the camera calibration and the "
+            "neutral face mesh; the ground truth was used for scoring only. Two test videos: "
+            "<code>scenes/test.toml</code> and <code>scenes/test_alt.toml</code> (never used "
+            "to tune anything; its second part plays graded activations on slow ramps). "
+            "Tracker defaults are tuned on <code>scenes/dev.toml</code> only. The tracked "
+            f"videos with landmarks, head direction and expression bars: "
+            f"{_overlay_link(page, 'track')} and {_overlay_link(page, 'track_test_alt')} "
+            "(next to this report). Targets (the project's, for a 640-px-wide video like the "
+            f"paper's evaluation images): mean landmark error &le; {mean.value:g} px, 95 % of "
+            f"errors &le; {p95.value:g} px, {lost_text}, head rotation error &le; "
+            f"{rot.value:g}&deg;. Expressions are scored three ways: on frames with a clear "
+            "expression (an activation of at least 0.5: is the most probable expression the "
+            "right one?), on every frame with a ninth class <i>neutral</i> (no activation "
+            "reaches 0.2, in the truth or in the tracker's estimate; a face expression with "
+            "a blink counts as the face expression; a lost frame counts as wrong), and by how "
+            "well the estimated strength follows the true one, over all frames and on the "
+            "frames where the expression is on (the graded figure, where a detector that "
+            "only says on or off scores low).</p>")
+
+
+def _seqs(page: Page) -> list[tuple[str, dict]]:
+    out = [("test", page.m.get("tracking") or {})]
+    alt = page.m.get("tracking_alt") or {}
+    if any(v is not None and v != {} for v in alt.values()):
+        out.append(("test_alt", alt))
+    return out
+
+
+def _pair(tr: dict, a: str, b: str, unit: str = "") -> str:
+    return f"{_fmt(tr.get(a))} / {_fmt(tr.get(b))}{unit}"
 
 
 def _tracking_measures(page: Page) -> list[str]:
-    tr = page.m.get("tracking", {})
-    rows = [["2-D landmark error, mean / 95th percentile (px)",
-             f"{_fmt(tr.get('mean_px'))} / {_fmt(tr.get('p95_px'))}"],
-            ["normalised error (per outer-eye-corner distance)", _fmt(tr.get("nme"))],
-            ["3-D landmark error, mean (mm)", _fmt(tr.get("landmarks_3d_mm"))],
-            ["head rotation / translation error, mean", f"{_fmt(tr.get('rot_err_deg'))}&deg; / "
-                                                         f"{_fmt(tr.get('trans_err_mm'))} mm"],
-            ["frames tracked / lost", f"{_fmt(tr.get('frames'))} / {_fmt(tr.get('lost_frames'))}"],
-            ["expression accuracy (argmax of the probability)", _fmt(tr.get("expr_accuracy"))],
-            ["blink detection F1, left / right eye",
-             f"{_fmt(tr.get('blink_f1', {}).get('left'))} / {_fmt(tr.get('blink_f1', {}).get('right'))}"],
-            ["tracking speed (frames/s)", _fmt(tr.get("fps"))]]
-    return [_table(["measure", "value"], rows, {1})]
+    seqs = _seqs(page)
+    measures = [
+        ("2-D landmark error, mean / 95th percentile (px)",
+         lambda tr: _pair(tr, "mean_px", "p95_px")),
+        ("normalised error (per outer-eye-corner distance)", lambda tr: _fmt(tr.get("nme"))),
+        ("3-D landmark error, mean / 95th percentile (mm)",
+         lambda tr: _pair(tr, "landmarks_3d_mm", "landmarks_3d_p95_mm")),
+        ("head rotation / translation error, mean",
+         lambda tr: f"{_fmt(tr.get('rot_err_deg'))}&deg; / {_fmt(tr.get('trans_err_mm'))} mm"),
+        ("frames tracked / lost", lambda tr: _pair(tr, "frames", "lost_frames")),
+        ("expression accuracy, all frames (nine classes with neutral)",
+         lambda tr: _fmt(tr.get("expr_accuracy_all_frames"))),
+        ("clear-expression accuracy (activation >= 0.5; argmax of the probability)",
+         lambda tr: _fmt(tr.get("expr_accuracy"))),
+        ("activation error, mean |estimate - truth|: all frames / where on",
+         lambda tr: _pair(tr, "activation_mae", "activation_mae_graded")),
+        ("blink detection F1, left / right eye",
+         lambda tr: f"{_fmt(tr.get('blink_f1', {}).get('left'))} / "
+                    f"{_fmt(tr.get('blink_f1', {}).get('right'))}"),
+        ("tracking speed (frames/s)", lambda tr: _fmt(tr.get("fps"))),
+    ]
+    rows = [[html.escape(name), *(f(tr) for _, tr in seqs)] for name, f in measures]
+    return [_table(["measure", *(name for name, _ in seqs)], rows, set(range(1, len(seqs) + 1)))]
 
 
 def _pearson_table(page: Page) -> list[str]:
-    tr = page.m.get("tracking", {})
-    lp = tr.get("L_pearson") or {}
-    ap = tr.get("activation_pearson") or {}
-    if not (lp or ap):
+    seqs = _seqs(page)
+    names = list(seqs[0][1].get("activation_pearson") or seqs[0][1].get("L_pearson") or {})
+    if not names:
         return []
-    names = list(ap or lp)
+    header = ["expression"]
+    for seq, _ in seqs:
+        header += [f"{seq}: r (activation)", f"{seq}: r where on", f"{seq}: r (L)"]
+    rows = []
+    for e in names:
+        row = [html.escape(e)]
+        for _, tr in seqs:
+            row += [_fmt((tr.get("activation_pearson") or {}).get(e)),
+                    _fmt((tr.get("activation_pearson_graded") or {}).get(e)),
+                    _fmt((tr.get("L_pearson") or {}).get(e))]
+        rows.append(row)
     return ["<p>How well the estimated strength follows the true one (Pearson r, 1 = "
-            "perfect): the activation estimate, and the raw manifold coordinate L (high "
-            "on a blink manifold whenever both eyes close, so lower for the blinks):</p>",
-            _table(["expression", "r (activation)", "r (L)"],
-                   [[html.escape(e), _fmt(ap.get(e)), _fmt(lp.get(e))] for e in names], {1, 2})]
+            "perfect): the activation estimate over all frames, the same on the frames where "
+            "the expression is on (activation at least 0.2: the graded figure; n/a where too "
+            "few frames or one level only), and the raw manifold coordinate L (high on a blink "
+            "manifold whenever both eyes close, so lower for the blinks):</p>",
+            _table(header, rows, set(range(1, len(header))))]
+
+
+def _alt_heading(page: Page) -> str:
+    return "<h3>scenes/test_alt.toml</h3>" if len(_seqs(page)) > 1 else ""
 
 
 def _synthesis_prose(page: Page) -> str:
@@ -315,26 +371,39 @@ SECTIONS: tuple[Section, ...] = (
                "good). Right: which expression was named (columns) for each true one (rows); "
                "a full diagonal is perfect."),
     )),
-    Section("Tracking the test video (Figures 8-10)", (
+    Section("Tracking the test videos (Figures 8-10)", (
         Prose(_tracking_prose),
-        Checks("Tracking"),
         Parts(_tracking_measures),
+        Prose("<h3>scenes/test.toml</h3>"),
+        Checks("Tracking"),
+        Prose(_alt_heading),
+        Checks(ALT_GROUP),
         Figure("contact_sheet", "sheet",
                "Tracked frames: green dots are the tracker's landmarks, white crosses the true "
                "ones; the arrows are the tracked head axes (red x, green y, blue z: the face's "
                "forward direction). Each tile gives its mean error."),
         Figure("score", "expressions",
-               "Like the paper's Figures 9-10: for each expression, the true activation "
-               "(black), the tracker's probability that the face shows it (blue), its "
-               "coordinate L on that expression's manifold (red dashed) and the activation "
+               "Like the paper's Figures 9-10, test.toml: for each expression, the true "
+               "activation (black), the tracker's probability that the face shows it (blue), "
+               "its coordinate L on that expression's manifold (red dashed) and the activation "
                "estimate (green: one face expression and one eye action at a time, each "
                "weighted by its probability). Good: green follows black."),
+        Figure("score_test_alt", "expressions",
+               "The same for test_alt.toml: from frame 330 on, graded activations on slow "
+               "ramps.", optional=True),
         Parts(_pearson_table),
-        Figure("score", "pose", "Head yaw, pitch and roll: truth (black) and tracked (orange "
-                                "dashed)."),
-        Figure("score", "errors", "Errors frame by frame; red bands mark lost frames."),
-        Figure("score", "ced", "Share of frames (y) whose normalised error is below x: higher "
-                               "and further left is better."),
+        Figure("score", "confusion",
+               "Expression per frame, test.toml, every tracked frame: rows the truth, columns "
+               "the tracker (the strongest face expression reaching 0.2, else the strongest "
+               "eye action, else neutral); a full diagonal is perfect.", optional=True),
+        Figure("score_test_alt", "confusion", "The same for test_alt.toml.", optional=True),
+        Figure("score", "pose", "Head yaw, pitch and roll, test.toml: truth (black) and "
+                                "tracked (orange dashed)."),
+        Figure("score", "errors", "Errors frame by frame, test.toml; red bands mark lost "
+                                  "frames."),
+        Figure("score", "ced", "Share of frames (y) whose normalised error is below x, "
+                               "test.toml: higher and further left is better."),
+        Figure("score_test_alt", "ced", "The same for test_alt.toml.", optional=True),
     )),
     Section("Making a blink from the model (Figure 11)", (
         Prose(_synthesis_prose),
@@ -350,6 +419,8 @@ SECTIONS: tuple[Section, ...] = (
         Figure("render_test", "contact_sheet",
                "The test video as rendered, with its true landmarks (green: visible, red: "
                "hidden)."),
+        Figure("render_test_alt", "contact_sheet", "The second test video (test_alt.toml).",
+               optional=True),
     )),
 )
 
@@ -383,32 +454,54 @@ def _head(m: dict) -> list[str]:
             "<code>facemanifold demo</code> without <code>--quick</code> for the full protocol."
             "</p>")
     parts.append("<div class='summary'>")
-    cards = [("checks passed", f"{n_pass} / {n_check}"),
-             ("landmark error", f"{_fmt(tr.get('mean_px'))} px"),
-             ("head rotation error", f"{_fmt(tr.get('rot_err_deg'))}&deg;"),
-             ("expression accuracy", _fmt(None if tr.get('expr_accuracy') is None
-                                          else round(100 * tr['expr_accuracy'], 1)) + " %"),
-             ("tracking speed", f"{_fmt(tr.get('fps'))} frames/s"),
-             ("total time", f"{_fmt(m.get('timings', {}).get('total'))} s")]
-    for title, val in cards:
-        parts.append(f"<div class='card'>{html.escape(title)}<b>{val}</b></div>")
+    alt = m.get("tracking_alt") or {}
+    has_alt = any(v is not None and v != {} for v in alt.values())
+
+    def pct(v):
+        return _fmt(None if v is None else round(100 * v, 1)) + " %"
+
+    def seq_card(title, f):
+        """A headline number for test.toml, with test_alt.toml's beneath it."""
+        return title, f(tr), (f"<span class='small'>test_alt: {f(alt)}</span>" if has_alt
+                              else "")
+
+    cards = [("checks passed", f"{n_pass} / {n_check}", ""),
+             seq_card("2-D landmark error, mean", lambda t: f"{_fmt(t.get('mean_px'))} px"),
+             seq_card("3-D landmark error, mean / p95",
+                      lambda t: f"{_fmt(t.get('landmarks_3d_mm'))} / "
+                                f"{_fmt(t.get('landmarks_3d_p95_mm'))} mm"),
+             seq_card("head rotation error", lambda t: f"{_fmt(t.get('rot_err_deg'))}&deg;"),
+             seq_card("expression accuracy, all frames",
+                      lambda t: pct(t.get("expr_accuracy_all_frames"))),
+             seq_card("clear-expression accuracy", lambda t: pct(t.get("expr_accuracy"))),
+             seq_card("activation error where on",
+                      lambda t: _fmt(t.get("activation_mae_graded"))),
+             seq_card("tracking speed", lambda t: f"{_fmt(t.get('fps'))} frames/s"),
+             ("total time", f"{_fmt(m.get('timings', {}).get('total'))} s", "")]
+    for title, val, small in cards:
+        parts.append(f"<div class='card'>{html.escape(title)}<b>{val}</b>{small}</div>")
     parts.append("</div>")
+    parts.append("<p class='small'>Large numbers: <code>scenes/test.toml</code>; beneath them: "
+                 "<code>scenes/test_alt.toml</code>, never used for tuning.</p>"
+                 if has_alt else "")
 
     parts.append("<h2>What was done</h2><ol>")
     steps = [
         "<b>Rendered</b> the eight training sequences (a frontal face going from neutral to "
-        "one expression and back), a test sequence (the head turns up to &plusmn;30&deg; while "
-        "the face shows the eight expressions in turn, blinks and two mixed expressions)"
+        "one expression and back), two test sequences (the head turns up to &plusmn;30&deg; "
+        "while the face shows the eight expressions in turn, blinks and mixed expressions; "
+        "the second, never used for tuning, also graded activations on slow ramps)"
         + ("" if quick else ", held-out versions of the training sequences (re-timed, for the "
            "denoising test)") + " and a head-turning sequence to train the landmark detectors.",
         "<b>Learned</b> one expression manifold per expression from the training sequences' "
         "42 ground-truth 3-D landmarks, with Tensor Voting (Table 1, Figure 4).",
         "<b>Denoised</b> held-out face shapes with added noise by projecting them onto the "
-        "manifolds, against PCA baselines (Figure 7).",
+        "manifolds, against the paper's PCA baselines and the strongest linear priors "
+        "(validated SPCA, one PCA subspace per expression; Figure 7).",
         "<b>Trained</b> per-landmark detectors on the training videos and <b>tracked</b> the "
-        "test video from its pixels only (Algorithm 3): head pose, 3-D landmarks and, every "
+        "test videos from their pixels only (Algorithm 3): head pose, 3-D landmarks and, every "
         "frame, the probability and strength of each expression (Figures 8-10).",
-        "<b>Scored</b> the track against the renderer's ground truth and <b>synthesised</b> a "
+        "<b>Scored</b> the tracks against the renderer's ground truth and <b>synthesised</b> a "
         "blink from the learned model (Algorithm 1, Figure 11).",
     ]
     parts += [f"<li>{s}</li>" for s in steps] + ["</ol>"]

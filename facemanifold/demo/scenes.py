@@ -6,6 +6,8 @@
   another in one frontal sequence, with each expression's frame block;
 - ``views_spec``: ``scenes/views.toml``, the detectors' head-motion sequence;
 - ``test_spec``: ``scenes/test.toml``, the test sequence;
+- ``test_alt_spec``: ``scenes/test_alt.toml``, the second test sequence (never used for
+  tuning; graded activations on slow ramps);
 - ``heldout_spec``: a training spec re-timed, with another apex and seed, for the
   evaluations' held-out shapes.
 
@@ -83,6 +85,12 @@ def _for_demo(doc: dict, cfg: DemoConfig, *, quality: bool = False) -> str:
 def test_spec(cfg: DemoConfig) -> str:
     """``scenes/test.toml`` in ``cfg.test_frames`` frames."""
     return _for_demo(_retimed(_load(SCENES / "test.toml"), cfg.test_frames, "test_quick"), cfg)
+
+
+def test_alt_spec(cfg: DemoConfig) -> str:
+    """``scenes/test_alt.toml`` in ``cfg.test_alt_frames`` frames (None: as shipped)."""
+    doc = _load(SCENES / "test_alt.toml")
+    return _for_demo(_retimed(doc, cfg.test_alt_frames or doc["frames"], "test_alt_quick"), cfg)
 
 
 def views_spec(cfg: DemoConfig) -> str:

@@ -33,6 +33,7 @@ from facemanifold.demo.scenes import (
     TRAIN_DIR,
     combined_train_spec,
     heldout_spec,
+    test_alt_spec,
     test_spec,
     train_spec,
     views_spec,
@@ -47,6 +48,10 @@ if TYPE_CHECKING:  # pragma: no cover
 SYNTH_EXPRESSION = "blink_left"
 DATASET_SPEC = "datasets/demo.toml"  # under scenes/
 TEST_DIR = "renders/test"
+TEST_ALT_DIR = "renders/test_alt"
+#: the test sequences the demo tracks and scores: {name: (render, track, score) stage}
+TEST_SEQUENCES = {"test": ("render_test", "track", "score"),
+                  "test_alt": ("render_test_alt", "track_test_alt", "score_test_alt")}
 VIEWS_DIR = "renders/views"
 
 
@@ -184,16 +189,25 @@ def render_heldout(demo: Demo) -> dict:
                                     demo.runner, "render_heldout")}
 
 
-def render_test(demo: Demo) -> dict:
-    """The test sequence; the renderer writes its calibration (camera.json) beside it."""
+def _render_sequence(demo: Demo, stage: str, name: str, text: str) -> dict:
     from facemanifold.io.groundtruth import load_groundtruth
 
-    spec = _spec(demo, "render_test", "test", test_spec(demo.cfg))
-    folder = _folder(demo, "render_test", "groundtruth")
-    info = _render_many([("test", spec, folder, {"quality": demo.cfg.quality})], 1,
-                        "render test", demo.runner, "render_test")
+    spec = _spec(demo, stage, name, text)
+    folder = _folder(demo, stage, "groundtruth")
+    info = _render_many([(name, spec, folder, {"quality": demo.cfg.quality})], 1,
+                        f"render {name}", demo.runner, stage)
     gt = load_groundtruth(folder)
     return {"renders": info, "frames": gt.n_frames, "image_size": list(gt.image_size)}
+
+
+def render_test(demo: Demo) -> dict:
+    """The test sequence; the renderer writes its calibration (camera.json) beside it."""
+    return _render_sequence(demo, "render_test", "test", test_spec(demo.cfg))
+
+
+def render_test_alt(demo: Demo) -> dict:
+    """The second test sequence (scenes/test_alt.toml) and its calibration."""
+    return _render_sequence(demo, "render_test_alt", "test_alt", test_alt_spec(demo.cfg))
 
 
 def train(demo: Demo) -> dict:
@@ -250,21 +264,37 @@ def detectors(demo: Demo) -> dict:
                            max_frames=demo.cfg.detector_frames)
 
 
-def track(demo: Demo) -> dict:
+def _track(demo: Demo, render_stage: str, stage: str) -> dict:
     from facemanifold.tracking import track_video
 
-    s = track_video(demo.path("render_test", "video"), _folder(demo, "track", "csv"),
+    s = track_video(demo.path(render_stage, "video"), _folder(demo, stage, "csv"),
                     detectors=demo.path("detectors", "detectors"),
                     model=demo.path("train", "model"), progress=True)
     return {k: s[k] for k in ("n_frames", "success_rate", "lost_frames", "tracking_fps")}
 
 
-def score(demo: Demo) -> dict:
+def track(demo: Demo) -> dict:
+    return _track(demo, "render_test", "track")
+
+
+def track_test_alt(demo: Demo) -> dict:
+    return _track(demo, "render_test_alt", "track_test_alt")
+
+
+def _score(demo: Demo, render_stage: str, track_stage: str, stage: str) -> dict:
     from facemanifold.evaluation.tracking import evaluate_tracking
 
-    m = evaluate_tracking(_folder(demo, "track", "csv"), demo.test_dir,
-                          _folder(demo, "score", "metrics"))
+    m = evaluate_tracking(_folder(demo, track_stage, "csv"),
+                          _folder(demo, render_stage, "groundtruth"), _folder(demo, stage, "metrics"))
     return {"success_rate": m["success_rate"]}
+
+
+def score(demo: Demo) -> dict:
+    return _score(demo, "render_test", "track", "score")
+
+
+def score_test_alt(demo: Demo) -> dict:
+    return _score(demo, "render_test_alt", "track_test_alt", "score_test_alt")
 
 
 def contact_sheet(demo: Demo) -> dict:
@@ -325,9 +355,29 @@ def _heldout_outputs(cfg: DemoConfig) -> dict[str, str]:
             **{f"spec_{e}": f"specs/heldout_{e}.toml" for e in dirs}}
 
 
+_SEQUENCE_FILES = ("video.mp4", "groundtruth.json", "face.ply", "camera.json", "contact_sheet.png")
+
+
 def _test_outputs(cfg: DemoConfig) -> dict[str, str]:
-    files = ("video.mp4", "groundtruth.json", "face.ply", "camera.json", "contact_sheet.png")
-    return {**{Path(f).stem: f"{TEST_DIR}/{f}" for f in files}, "spec_test": "specs/test.toml"}
+    return {**{Path(f).stem: f"{TEST_DIR}/{f}" for f in _SEQUENCE_FILES},
+            "spec_test": "specs/test.toml"}
+
+
+def _test_alt_outputs(cfg: DemoConfig) -> dict[str, str]:
+    return {**{Path(f).stem: f"{TEST_ALT_DIR}/{f}" for f in _SEQUENCE_FILES},
+            "spec_test_alt": "specs/test_alt.toml"}
+
+
+def _track_outputs(folder: str) -> Callable[[DemoConfig], dict[str, str]]:
+    return _fixed(csv=f"{folder}/track.csv", json=f"{folder}/track.json",
+                  overlay=f"{folder}/overlay.mp4")
+
+
+def _score_outputs(folder: str) -> Callable[[DemoConfig], dict[str, str]]:
+    return _fixed(metrics=f"{folder}/metrics.json", ced=f"{folder}/ced.png",
+                  errors=f"{folder}/errors_over_time.png", pose=f"{folder}/pose_over_time.png",
+                  expressions=f"{folder}/expressions_over_time.png",
+                  confusion=f"{folder}/confusion.png", confusion_table=f"{folder}/confusion.csv")
 
 
 def _dimensionality_outputs(cfg: DemoConfig) -> dict[str, str]:
@@ -368,6 +418,9 @@ STAGES: tuple[Stage, ...] = (
     Stage("render_heldout", render_heldout, "held-out ground truth (full run only)",
           _heldout_outputs, enabled=lambda cfg: cfg.heldout),
     Stage("render_test", render_test, "the test sequence and its calibration", _test_outputs),
+    Stage("render_test_alt", render_test_alt,
+          "the second test sequence (never used for tuning) and its calibration",
+          _test_alt_outputs),
     Stage("train", train, "the eight expression manifolds", _fixed(model="model/model.npz"),
           _deps("render_train")),
     Stage("dimensionality", dimensionality, "Table 1", _dimensionality_outputs,
@@ -381,14 +434,14 @@ STAGES: tuple[Stage, ...] = (
                  figure="eval/recognition/recognition.png"), _held_out_deps),
     Stage("detectors", detectors, "per-landmark detectors",
           _fixed(detectors="model/detectors.npz"), _deps("render_train")),
-    Stage("track", track, "Algorithm 3 on the test video",
-          _fixed(csv="track/track.csv", json="track/track.json", overlay="track/overlay.mp4"),
+    Stage("track", track, "Algorithm 3 on the test video", _track_outputs("track"),
           _deps("train", "detectors", "render_test")),
     Stage("score", score, "the tracker against the ground truth (Figures 9-10)",
-          _fixed(metrics="eval/tracking/metrics.json", ced="eval/tracking/ced.png",
-                 errors="eval/tracking/errors_over_time.png",
-                 pose="eval/tracking/pose_over_time.png",
-                 expressions="eval/tracking/expressions_over_time.png"), _deps("track")),
+          _score_outputs("eval/tracking"), _deps("track")),
+    Stage("track_test_alt", track_test_alt, "Algorithm 3 on the second test video",
+          _track_outputs("track_test_alt"), _deps("train", "detectors", "render_test_alt")),
+    Stage("score_test_alt", score_test_alt, "the second test video against its ground truth",
+          _score_outputs("eval/tracking_test_alt"), _deps("track_test_alt")),
     Stage("contact_sheet", contact_sheet, "tracked frames with landmarks and pose axes",
           _fixed(sheet="tracked_contact_sheet.png"), _deps("track")),
     Stage("synthesize", synthesize, "Algorithm 1 blink sweep (Figure 11)", _synthesis_outputs,

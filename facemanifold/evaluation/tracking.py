@@ -182,7 +182,7 @@ def expression_metrics(p: np.ndarray, Ls: np.ndarray, A: np.ndarray, act: np.nda
     m["activation_mae_mean"] = _mean_of(mae)
     m["activation_mae_graded_mean"] = _mean_of(mae_graded)
     blink = {}
-    for eye in ("left", "right"):
+    for eye in ("left", "right") if have_act else ():  # no estimate: no F1 (not 0)
         ks = [exprs.index(e) for e in (f"blink_{eye}", "eyes_close") if e in exprs]
         if not ks:
             continue

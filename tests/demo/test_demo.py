@@ -92,6 +92,27 @@ def test_quick_specs_are_valid(tmp_path):
     assert load_spec(tmp_path / "test.toml").camera.width == 320
 
 
+def test_test_alt_spec_is_the_shipped_one_in_full_and_retimed_in_quick(tmp_path):
+    """The full run renders scenes/test_alt.toml as shipped; --quick plays it in
+    test_alt_frames frames, the same keys in the same order."""
+    import tomllib
+
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.scenes import test_alt_spec
+
+    shipped = tomllib.loads((SCENES / "test_alt.toml").read_text(encoding="utf-8"))
+    full, quick = DemoConfig.make(False), DemoConfig.make(True)
+    assert tomllib.loads(test_alt_spec(full)) == shipped
+    q = tomllib.loads(test_alt_spec(quick))
+    assert q["frames"] == quick.test_alt_frames == 90 and q["name"] == "test_alt_quick"
+    assert q["camera"]["resolution"] == list(quick.resolution)
+    strip = lambda keys: [{k: v for k, v in key.items() if k != "frame"} for key in keys]
+    for channel in ("pose", "expressions"):
+        frames = [k["frame"] for k in q[channel]]
+        assert all(b > a for a, b in zip(frames, frames[1:])) and frames[-1] < q["frames"]
+        assert strip(q[channel]) == strip(shipped[channel])
+
+
 def test_full_demo_renders_the_shipped_views_spec():
     """scenes/views.toml is the one source: the full demo renders it as shipped, at the
     demo's render quality."""
@@ -203,6 +224,48 @@ def test_report_on_an_empty_folder_names_missing_figures(tmp_path):
     assert "tracked_contact_sheet.png was not produced" in html and "<img" not in html
 
 
+def _tracking_block(mean_px, acc_all, alt=False):
+    from facemanifold.demo.metrics import tracking_summary
+
+    trk = {"frames": 90, "landmarks_2d_px": {"mean": mean_px, "p95": 2 * mean_px},
+           "landmarks_3d_mm": {"mean": 2.5, "p95": 6.0}, "rotation_deg": {"mean": 1.0},
+           "lost_frames": 0, "success_rate": 1.0,
+           "expressions": {"accuracy": 1.0, "accuracy_all_frames": acc_all,
+                           "pearson_activation": {"joy": 0.97},
+                           "pearson_activation_graded": {"joy": 0.8 if alt else 0.93},
+                           "activation_mae_graded_mean": 0.2 if alt else 0.05,
+                           "activation_mae_mean": 0.02, "blink": {}}}
+    return trk, tracking_summary(trk, {"tracking_fps": 30.0})
+
+
+def test_checks_headline_and_report_show_both_test_sequences(tmp_path):
+    from facemanifold.demo import DemoConfig
+    from facemanifold.demo.metrics import ALT_GROUP, checks, summary_lines
+    from facemanifold.demo.report import write_report
+    from facemanifold.demo.stages import stage_outputs
+
+    cfg = DemoConfig.make(False)
+    (trk, t), (trk_alt, a) = _tracking_block(0.5, 0.95), _tracking_block(0.7, 0.8, alt=True)
+    out = checks({}, {}, trk, {}, cfg, alt=(trk_alt, {}))
+    alt_checks = {c["name"]: c for c in out if c["group"] == ALT_GROUP}
+    main_checks = {c["name"]: c for c in out if c["group"] == "Tracking"}
+    name_all = "expression per frame, all frames (nine classes with neutral; lost frames wrong)"
+    assert main_checks[name_all]["passed"] and not alt_checks[name_all]["passed"]
+    graded = "Pearson r, estimated vs true activation where it is on (>= 0.2): joy"
+    assert main_checks[graded]["passed"] and not alt_checks[graded]["passed"]
+    mae = "mean |estimated - true activation| where an expression is on (>= 0.2)"
+    assert main_checks[mae]["passed"] and not alt_checks[mae]["passed"]
+    m = {"tracking": t, "tracking_alt": a, "targets": out, "timings": {"total": 1.0},
+         "this_run_wall_s": 1.0, "mode": "full", "config": cfg.key()}
+    lines = summary_lines(m)
+    assert lines[0].startswith("test: 2-D 0.50 px mean, 3-D 2.50 mm mean / 6.00 mm p95")
+    assert lines[1].startswith("test_alt: 2-D 0.70 px") and "0.800 all frames" in lines[1]
+    html = write_report(tmp_path, m, stage_outputs(cfg)).read_text()
+    assert "3-D landmark error, mean / p95" in html and "test_alt: 2.5 / 6 mm" in html
+    assert "<h3>scenes/test_alt.toml</h3>" in html
+    assert "<th>test_alt: r where on</th>" in html
+
+
 # ------------------------------------------------------------------ the quick demo (real)
 @pytest.mark.blender
 @pytest.mark.slow
@@ -224,8 +287,18 @@ def test_quick_demo_end_to_end(tmp_path, blender_env):
               "L_pearson", "blink_f1", "fps"):
         assert k in t
     assert set(t["L_pearson"]) == set(EXPRESSIONS) and set(t["blink_f1"]) == {"left", "right"}
-    for stage in ("render_train", "render_test", "train", "denoise", "detectors", "track",
-                  "score", "synthesize", "total"):
+    # the second test sequence, scored the same way, and the honest expression figures
+    a = m["tracking_alt"]
+    assert set(a) == set(t) and a["frames"] == 90
+    for block in (t, a):
+        for k in ("expr_accuracy_all_frames", "activation_mae", "activation_mae_graded",
+                  "landmarks_3d_mm", "landmarks_3d_p95_mm"):
+            assert block[k] is not None and math.isfinite(block[k]), k
+        assert set(block["activation_pearson_graded"]) == set(EXPRESSIONS)
+    assert any(c["group"] == "Tracking: test_alt" for c in m["targets"])
+    for stage in ("render_train", "render_test", "render_test_alt", "train", "denoise",
+                  "detectors", "track", "score", "track_test_alt", "score_test_alt",
+                  "synthesize", "total"):
         assert m["timings"][stage] >= 0.0
     # values: the pipeline really ran and worked
     assert t["fps"] > 0 and math.isfinite(t["mean_px"])
@@ -240,9 +313,14 @@ def test_quick_demo_end_to_end(tmp_path, blender_env):
     assert len(re.findall(r'<img src="data:image/png;base64,', html)) >= 8
     assert "src=\"http" not in html and "<script" not in html
     for words in ("Table 1", "Figure 4", "Figure 7", "Figures 9-10", "Figure 11",
-                  "track/overlay.mp4", "load average", "pass", "target"):
+                  "track/overlay.mp4", "track_test_alt/overlay.mp4", "load average", "pass",
+                  "target", "test_alt", "3-D landmark error, mean / p95",
+                  "expression accuracy, all frames", "clear-expression accuracy",
+                  "SPCA validated", "PCA per expression"):
         assert words in html
-    for f in ("figure4.png", "tracked_contact_sheet.png", "track/overlay.mp4", "model/model.npz",
+    for f in ("figure4.png", "tracked_contact_sheet.png", "track/overlay.mp4",
+              "eval/tracking/confusion.png", "eval/tracking_test_alt/metrics.json",
+              "model/model.npz",
               "model/detectors.npz", "eval/denoise/denoise.png", "synthesis/blink_left/strip.png"):
         assert (out / f).is_file(), f
     # every output the stage table declares for the quick run was produced

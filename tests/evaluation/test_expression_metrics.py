@@ -91,7 +91,8 @@ def test_on_off_detector_fails_the_graded_figures_but_not_the_near_binary_one():
     mg, mo = _metrics(act, graded), _metrics(act, onoff)
     for e in ("joy", "eyes_close"):
         assert mg["pearson_activation_graded"][e] > 0.95
-        assert mo["pearson_activation_graded"][e] < min(0.9, mg["pearson_activation_graded"][e] - 0.08)
+        r_graded = mg["pearson_activation_graded"][e]
+        assert mo["pearson_activation_graded"][e] < min(0.9, r_graded - 0.08)
         assert mo["activation_mae_graded"][e] > 5 * mg["activation_mae_graded"][e]
         assert mo["activation_mae"][e] > mg["activation_mae"][e]
         assert mg["graded_frames"][e] == int(np.sum(act[:, EX.index(e)] >= 0.2))
@@ -143,6 +144,7 @@ def test_no_activation_estimate_gives_none(tmp_path):
     m = expression_metrics(nan, nan, nan, act, np.ones(n, bool), EX)
     assert m["accuracy"] is None and m["accuracy_all_frames"] is None and m["confusion"] is None
     assert m["activation_mae"]["joy"] is None and m["pearson_activation_graded"]["joy"] is None
+    assert m["blink"] == {}
 
 
 def test_evaluate_tracking_writes_the_expression_figures(tmp_path):
