@@ -1,9 +1,9 @@
 """The end-to-end demo (``facemanifold demo``).
 
-Renders the training, head-motion and test sequences, learns the model (Table 1), runs
-the denoising (Figure 7) and recognition evaluations, trains the detectors, tracks the
-test video and scores it, synthesises a blink (Figure 11), and writes ``report.html``
-and ``metrics.json``. Modules:
+Renders the training, head-motion and test sequences (``scenes/test.toml`` and
+``scenes/test_alt.toml``), learns the model (Table 1), runs the denoising (Figure 7) and
+recognition evaluations, trains the detectors, tracks both test videos and scores them,
+synthesises a blink (Figure 11), and writes ``report.html`` and ``metrics.json``. Modules:
 
 - ``config``: :class:`DemoConfig`, the full run's and ``--quick``'s settings;
 - ``scenes``: the demo's scene specs, authored from the shipped ones in ``scenes/``;
@@ -18,7 +18,7 @@ and ``metrics.json``. Modules:
 ``--quick`` renders smaller (320x240) and shorter: the eight training specs
 time-compressed into one frontal sequence (one Blender start instead of eight; the
 blocks are split back into the eight expressions' samples), the head-motion sequence
-and the test clip retimed to fewer frames, no separate held-out renders (the test
+and both test clips retimed to fewer frames, no separate held-out renders (the test
 clip's ground truth is the held-out set) and a lighter denoising protocol. Videos
 render at ``preview`` quality by default (``--quality eval`` follows the specs).
 """
