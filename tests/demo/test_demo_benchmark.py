@@ -29,9 +29,9 @@ def test_stage_runs_on_the_test_sequences_when_the_peers_are_installed():
         cfg = DemoConfig.make(quick)
         outs = stage_outputs(cfg)
         assert ("benchmark" in outs) == peers_installed()
-        assert set(benchmark_dirs(cfg)) == {"test"}
+        assert set(benchmark_dirs(cfg)) == {"test", "test_alt"}
     stage = BY_NAME["benchmark"]
-    assert {"train", "detectors", "render_test"} <= set(stage.deps(DemoConfig()))
+    assert {"train", "detectors", "render_test", "render_test_alt"} <= set(stage.deps(DemoConfig()))
     assert set(stage.outputs(DemoConfig())) == {"summary", "table", "ced"}
 
 
