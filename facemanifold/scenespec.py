@@ -33,6 +33,7 @@ import numpy as np
 
 from facemanifold.errors import InputError
 from facemanifold.geometry import euler_to_rotation, intrinsics
+from facemanifold.identity import MAX_IDENTITY_SEED, Identity, make_identity
 from facemanifold.io.video import DEFAULT_CRF
 from facemanifold.landmarks import EXPRESSIONS
 
@@ -64,6 +65,7 @@ class FaceSpec:
     scale_to_mm: float = 1.0  # imported: mesh units -> mm
     add_eyes: bool = True  # imported: add eyeballs at the fitted eye centres
     ibug68: tuple | None = None  # imported: 68 vertex indices (ints) or 68 points (mesh units)
+    identity: Identity | None = None  # builtin: a person of the family (None: the built-in face)
 
 
 @dataclass(frozen=True)
@@ -489,8 +491,16 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
     fs = _Section(top.get("face", {}), "face")
     asset = fs.string("asset", "builtin", choices=("builtin", "imported"))
     if asset == "builtin":
-        fs.done({"asset"})
-        face = FaceSpec()
+        identity = None
+        if fs.has("identity_seed") or fs.has("identity"):
+            seed_ = fs.integer("identity_seed", None, ge=0, le=MAX_IDENTITY_SEED)
+            overrides = fs.get("identity", {})
+            if not isinstance(overrides, dict):
+                raise InputError("face.identity: must be a table of identity parameters "
+                                 "([face.identity])")
+            identity = make_identity(seed_, overrides)
+        fs.done({"asset", "identity_seed", "identity"})
+        face = FaceSpec(identity=identity)
     else:
         for req in ("mesh", "landmarks"):
             if not fs.has(req):
@@ -505,6 +515,10 @@ def parse_spec(doc: dict, *, source: Path | None = None, name: str | None = None
         if not isinstance(add_eyes, bool):
             raise InputError(f"face.add_eyes: must be true or false, got {add_eyes!r}")
         scale = fs.number("scale_to_mm", 1.0, gt=0)
+        for key in ("identity_seed", "identity"):
+            if fs.has(key):
+                raise InputError(f"face.{key}: identities belong to the built-in face "
+                                 f"(asset = \"builtin\"), not to an imported mesh")
         fs.done()
         face = FaceSpec(asset=asset, mesh=mesh, landmarks=lms, texture=tex, scale_to_mm=scale,
                         add_eyes=add_eyes, ibug68=_read_ibug68(lms))

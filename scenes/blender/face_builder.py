@@ -362,8 +362,9 @@ def _spacing_mm(rho: np.ndarray) -> np.ndarray:
                      [3.0 * f, 3.2 * f, 4.2 * f, 7.0 * f, 12.0, 16.0, 16.0])
 
 
-def build_neutral_mesh() -> dict:
-    """The skin as numpy arrays (head frame mm) plus its landmarks and feature masks."""
+def build_neutral_mesh(hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> dict:
+    """The skin as numpy arrays (head frame mm) plus its landmarks and feature masks
+    (``hair_style``: see ``_feature_masks``)."""
     from mathutils import Vector
     from mathutils.geometry import delaunay_2d_cdt
 
@@ -568,7 +569,7 @@ def build_neutral_mesh() -> dict:
     mouth_below = np.where(inside, (P[:, 1] < mid).astype(float), np.nan)
     mouth_below[up_ids[1:-1]] = 0.0
     mouth_below[lo_ids[1:-1]] = 1.0
-    masks = _feature_masks(P)
+    masks = _feature_masks(P, hair_style)
     lip_poly = all_q[lip_poly_ids]
     lip = _inside(all_q, lip_poly).astype(float)
     lip[lip_poly_ids] = 1.0
@@ -600,8 +601,12 @@ def _lash_mask(P: np.ndarray, contours: dict) -> np.ndarray:
     return out
 
 
-def _feature_masks(P: np.ndarray) -> dict:
-    """Per-vertex colour masks in [0, 1]: lips, brows, nostrils, blush."""
+def _feature_masks(P: np.ndarray, hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> dict:
+    """Per-vertex colour masks in [0, 1]: lips, brows, nostrils, blush, hair.
+
+    ``hair_style``: (hairline raised by mm, temples receding by mm, hair cover 0..1) as in
+    ``facemanifold.identity.HAIR_STYLES``; cover 0 leaves a fringe round the back and sides.
+    """
     X, Y, Z = P[:, 0], P[:, 1], P[:, 2]
     y_ui, y_li, y_uo, y_lo = _lip_profiles(X)
     inside_x = np.abs(X) < MOUTH_HALF + 0.5
@@ -628,10 +633,17 @@ def _feature_masks(P: np.ndarray) -> dict:
     # and round the back of the head to the nape
     back = smoothstep((-Z - 40.0) / 60.0)  # 0 at the face, 1 at the back of the head
     side = smoothstep((np.abs(X) - 35.0) / 30.0)
-    hairline = 60.0 - 4.0e-3 * X**2 - 18.0 * side * (1 - back) - 115.0 * back
+    raise_mm, recede_mm, cover = hair_style
+    temple = np.exp(-(((np.abs(X) - 32.0) / 14.0) ** 2)) * (1 - back)
+    hairline = (60.0 - 4.0e-3 * X**2 - 18.0 * side * (1 - back) - 115.0 * back
+                + (raise_mm + recede_mm * temple) * (1 - back))
     hairline = np.maximum(hairline, -65.0)
     ear = np.exp(-(((Y + 5.0) / 30.0) ** 2 + ((Z + 82.0) / 18.0) ** 2)) * smoothstep((np.abs(X) - 60) / 8)
     hair = smoothstep((Y - hairline) / 5.0) * (1.0 - ear)
+    if cover <= 0.0:  # bald: a fringe round the back and over the ears
+        hair = hair * smoothstep((40.0 - Y) / 15.0) * np.maximum(back, side)
+    elif cover < 1.0:
+        hair = hair * cover
     return {"lip": lip, "brow": brow, "nostril": nostril, "blush": blush, "hair": hair}
 
 
@@ -699,58 +711,89 @@ def _teeth_arch(y_top, height, z_front, half_w, depth, n=24):
 # --------------------------------------------------------------------------- build_face
 
 
-def build_face(name: str = "face", collection=None, seed: int | None = None) -> FaceRig:
+def build_face(name: str = "face", collection=None, seed: int | None = None,
+               identity=None) -> FaceRig:
     """Add the built-in rigged face to ``bpy.context.scene`` and return its FaceRig.
 
     ``seed``: ``None`` (default) -> the default skin texture; an int -> the same face with the
     skin's procedural noise patterns shifted by a seed-drawn offset (geometry, landmarks, rig
     and feature masks do not depend on it).
+    ``identity``: a ``facemanifold.identity.Identity`` -> that person of the family: the
+    skin, eyes, teeth and mouth warped by ``face_identity.IdentityWarp``, its skin, eye and
+    hair colours and hairline, its texture seed (``seed`` is then ignored), and the rig
+    placed from its warped landmarks. ``None``: the built-in face itself.
     """
     import bpy
 
+    from scenes.blender.face_identity import IdentityWarp
+
     coll = collection or bpy.context.scene.collection
-    data = build_neutral_mesh()
-    P, F = data["verts"], data["faces"]
+    warp = IdentityWarp(identity) if identity is not None else None
+    data = build_neutral_mesh(identity.hair_style() if identity is not None else (0.0, 0.0, 1.0))
+    P0, F = data["verts"], data["faces"]
+    P = warp(P0) if warp is not None else P0
     skin = _mesh_object(f"{name}_skin", P, F, coll)
     me = skin.data
-    rest = me.attributes.new("rest_mm", "FLOAT_VECTOR", "POINT")
-    rest.data.foreach_set("vector", P.astype(np.float32).ravel())
+    rest = me.attributes.new("rest_mm", "FLOAT_VECTOR", "POINT")  # texture space: the built-in face
+    rest.data.foreach_set("vector", P0.astype(np.float32).ravel())
     for k, m in data["masks"].items():
         at = me.attributes.new(f"mask_{k}", "FLOAT", "POINT")
         at.data.foreach_set("value", m.astype(np.float32))
-    me.materials.append(fmat.skin_material(f"{name}_skin", seed=seed))
+    if identity is None:
+        me.materials.append(fmat.skin_material(f"{name}_skin", seed=seed))
+    else:
+        tone = np.asarray(identity.skin_rgb())
+        lips = (tuple(tone * (0.55, 0.20, 0.22) + (0.02, 0.0, 0.0)),
+                tuple(tone * (0.75, 0.32, 0.35) + (0.03, 0.005, 0.005)))
+        me.materials.append(fmat.skin_material(
+            f"{name}_skin", tone=tuple(tone), seed=int(identity["texture_seed"]),
+            hair_rgb=identity.hair_rgb(), lips_rgb=lips, freckles=float(identity["freckles"]),
+            brow_strength=1.0 + float(identity["brow_thickness"])))
 
+    eye_centre = ({s_: np.array([s_ * EYE_X, 0.0, 0.0]) for s_ in (1.0, -1.0)} if warp is None
+                  else warp.eye_centre)
+    eye_scale = 1.0 if warp is None else warp.eye_scale
+    eye_r, margin_r = EYE_R * eye_scale, MARGIN_R * eye_scale
     contours = data["contours"]
+    if warp is not None:
+        contours = {s_: tuple(warp.eye_similarity(s_, c) for c in pair)
+                    for s_, pair in contours.items()}
     extra = []
     # eyeballs (parented to the root, rigid with the head)
     eyes = []
+    eye_mat = (fmat.eye_material(f"{name}_eye", iris_radius_m=0.0064, pupil_radius_m=0.0025)
+               if identity is None else
+               fmat.eye_material(f"{name}_eye", iris_radius_m=0.0064 * eye_scale,
+                                 pupil_radius_m=0.0025 * eye_scale, iris=identity.iris_rgb()))
     for side, tag in ((1.0, "L"), (-1.0, "R")):
-        v, f = _uv_sphere((0.0, 0.0, 0.0), (EYE_R, EYE_R, EYE_R), 40, 20)
+        v, f = _uv_sphere((0.0, 0.0, 0.0), (eye_r, eye_r, eye_r), 40, 20)
         ob = _mesh_object(f"{name}_eye.{tag}", v, f, coll)  # origin at the eyeball centre
-        ob.location = local_m_from_head_mm(np.array([[side * EYE_X, 0.0, 0.0]]))[0].tolist()
-        ob.data.materials.append(fmat.eye_material(f"{name}_eye", iris_radius_m=0.0064,
-                                                   pupil_radius_m=0.0025))
+        ob.location = local_m_from_head_mm(eye_centre[side][None])[0].tolist()
+        ob.data.materials.append(eye_mat)
         eyes.append(ob)
     extra += eyes
     # teeth: upper fixed, lower on the jaw
+    def warped(v):
+        return warp(np.asarray(v, float)) if warp is not None else v
+
     tv, tf = _teeth_arch(MOUTH_Y + 7.5, 8.5, 17.5, 23.0, 20.0)
-    upper = _mesh_object(f"{name}_teeth_upper", tv, tf, coll, smooth=False)
+    upper = _mesh_object(f"{name}_teeth_upper", warped(tv), tf, coll, smooth=False)
     tv2, tf2 = _teeth_arch(MOUTH_Y - 0.8, 8.0, 16.0, 21.0, 19.0)
-    lower = _mesh_object(f"{name}_teeth_lower", tv2, tf2, coll, smooth=False)
+    lower = _mesh_object(f"{name}_teeth_lower", warped(tv2), tf2, coll, smooth=False)
     tm = fmat.teeth_material(f"{name}_teeth")
     upper.data.materials.append(tm)
     lower.data.materials.append(tm)
     # mouth cavity: a dark bag behind the lips
     cv_, cf = _uv_sphere((0.0, MOUTH_Y - 4.0, -8.0), (27.0, 20.0, 26.0), 24, 12)
-    cavity = _mesh_object(f"{name}_mouth", cv_, cf, coll)
+    cavity = _mesh_object(f"{name}_mouth", warped(cv_), cf, coll)
     cavity.data.materials.append(fmat.mouth_material(f"{name}_mouth"))
     extra += [upper, lower, cavity]
 
     lm68_mm = P[data["lm68_idx"]]
     anchors_extra = {"mouth_below": data["mouth_below"]}
     anchors = compute_anchors(
-        lm68_mm, eye_centres={"L": np.array([EYE_X, 0, 0.0]), "R": np.array([-EYE_X, 0, 0.0])},
-        eye_radius=EYE_R, margin_radius=MARGIN_R,
+        lm68_mm, eye_centres={"L": eye_centre[1.0], "R": eye_centre[-1.0]},
+        eye_radius=eye_r, margin_radius=margin_r,
         lid_contours={"L": {"upper": contours[1.0][0], "lower": contours[1.0][1]},
                       "R": {"upper": contours[-1.0][0], "lower": contours[-1.0][1]}})
     anchors.extra.update(anchors_extra)
@@ -766,8 +809,8 @@ def build_face(name: str = "face", collection=None, seed: int | None = None) -> 
                                    @ _translation(bone.length)).inverted()
     rig.lm68_vertex_indices = data["lm68_idx"]
     rig.eye_objects = eyes
-    rig.eye_radius_mm = EYE_R
-    rig.margin_radius_mm = MARGIN_R
+    rig.eye_radius_mm = eye_r
+    rig.margin_radius_mm = margin_r
     bpy.context.view_layer.update()
     return rig
 

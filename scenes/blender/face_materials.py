@@ -157,7 +157,8 @@ def texture_offset_mm(seed) -> tuple[float, float, float] | None:
 
 
 def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bool = True,
-                  seed: int | None = None):
+                  seed: int | None = None, hair_rgb=None, lips_rgb=None, freckles: float = 0.5,
+                  brow_strength: float = 1.0):
     """Skin + lips + brows + nostrils + hair, all on one mesh via point-attribute masks.
 
     ``features=False`` (an imported face): no analytic brows; masks that the mesh lacks read 0.
@@ -165,6 +166,9 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     (blotches, freckles, pores, lip and hair streaks) by a seed-drawn offset in ``rest_mm``
     space, so each seed is a different skin with the same statistics. The feature masks (lips,
     brow band, hair line, ...) are never shifted (only the brow edge's fine wobble is).
+    ``hair_rgb``: (dark, light) linear RGB strands of hair and brows (default dark brown);
+    ``lips_rgb``: (dark, light) lip colours (default: a red); ``freckles``: 0..1 density
+    (0.5: the default); ``brow_strength``: scales the brows' cover (1: the default).
     """
 
     mat, nodes, links, bsdf = _principled_material(name)
@@ -186,7 +190,7 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     vor = nodes.new("ShaderNodeTexVoronoi")
     vor.inputs["Scale"].default_value = 0.55
     links.new(rest, vor.inputs["Vector"])
-    spots = _math(nodes, links, "LESS_THAN", vor.outputs["Distance"], 0.16)
+    spots = _math(nodes, links, "LESS_THAN", vor.outputs["Distance"], 0.32 * freckles)
     r, g, b = tone
     base = _ramp(nodes, links, big, [(0.3, (r * 0.88, g * 0.84, b * 0.86, 1)),
                                      (0.7, (r * 1.05, g * 1.02, b * 1.0, 1))])
@@ -194,7 +198,7 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
                    (r * 0.78, g * 0.62, b * 0.56, 1.0), "MULTIPLY")
     speck = _mix(nodes, links, _math(nodes, links, "MULTIPLY", fine, 0.6), mottled,
                  (r * 0.9, g * 0.8, b * 0.78, 1.0), "MULTIPLY")
-    freckled = _mix(nodes, links, _math(nodes, links, "MULTIPLY", spots, 0.5), speck,
+    freckled = _mix(nodes, links, _math(nodes, links, "MULTIPLY", spots, min(1.0, freckles)), speck,
                     (r * 0.55, g * 0.38, b * 0.30, 1.0))
     blush = _attr(nodes, "mask_blush").outputs["Fac"]
     skin_col = _mix(nodes, links, _math(nodes, links, "MULTIPLY", blush, 0.18), freckled,
@@ -202,7 +206,8 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     # lips
     lipm = _attr(nodes, "mask_lip").outputs["Fac"]
     lip_n = _noise(nodes, links, rest, 0.9, 3.0, 0.6)
-    lip_col = _ramp(nodes, links, lip_n, [(0.3, (0.30, 0.075, 0.07, 1)), (0.7, (0.42, 0.13, 0.12, 1))])
+    lip_lo, lip_hi = lips_rgb if lips_rgb is not None else ((0.30, 0.075, 0.07), (0.42, 0.13, 0.12))
+    lip_col = _ramp(nodes, links, lip_n, [(0.3, (*lip_lo, 1)), (0.7, (*lip_hi, 1))])
     col = _mix(nodes, links, lipm, skin_col, lip_col)
     # brows: streaky hair along x
     browm = (_brow_band(nodes, links, rest_mask, rest) if features
@@ -211,8 +216,13 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     mapn.inputs["Scale"].default_value = (0.5, 2.6, 1.0)
     links.new(rest, mapn.inputs["Vector"])
     hair = _noise(nodes, links, mapn.outputs["Vector"], 2.0, 2.0, 0.6)
-    hairc = _ramp(nodes, links, hair, [(0.35, (0.015, 0.009, 0.006, 1)), (0.65, (0.06, 0.036, 0.022, 1))])
+    h_dark, h_light = hair_rgb if hair_rgb is not None else ((0.018, 0.012, 0.008), (0.075, 0.048, 0.03))
+    b_dark, b_light = (((0.015, 0.009, 0.006), (0.06, 0.036, 0.022)) if hair_rgb is None
+                       else (tuple(0.8 * c for c in h_dark), tuple(0.8 * c for c in h_light)))
+    hairc = _ramp(nodes, links, hair, [(0.35, (*b_dark, 1)), (0.65, (*b_light, 1))])
     density = _math(nodes, links, "ADD", 0.72, _math(nodes, links, "MULTIPLY", hair, 0.5), clamp=True)
+    if brow_strength != 1.0:
+        density = _math(nodes, links, "MULTIPLY", density, brow_strength, clamp=True)
     browf = _math(nodes, links, "MULTIPLY", browm, density, clamp=True)
     col = _mix(nodes, links, browf, col, hairc)
     hairm = _attr(nodes, "mask_hair").outputs["Fac"]
@@ -220,7 +230,7 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     hmap.inputs["Scale"].default_value = (1.6, 1.6, 0.4)
     links.new(rest, hmap.inputs["Vector"])
     strands = _noise(nodes, links, hmap.outputs["Vector"], 1.2, 3.0, 0.7)
-    hcol = _ramp(nodes, links, strands, [(0.3, (0.018, 0.012, 0.008, 1)), (0.7, (0.075, 0.048, 0.03, 1))])
+    hcol = _ramp(nodes, links, strands, [(0.3, (*h_dark, 1)), (0.7, (*h_light, 1))])
     col = _mix(nodes, links, hairm, col, hcol)
     col = _lash_nostril(nodes, links, col)
     links.new(col, bsdf.inputs["Base Color"])

@@ -91,7 +91,7 @@ def build_face_rig(spec: SceneSpec):
             raise InputError(f"face.mesh: cannot import {fs.mesh} ({msg})") from None
     from scenes.blender import face_builder
 
-    return face_builder.build_face()
+    return face_builder.build_face(identity=spec.face.identity)
 
 
 # --------------------------------------------------------------------------- scene set-up
@@ -867,6 +867,9 @@ def ground_truth(spec: SceneSpec, js: JobScene, neutral: np.ndarray, truths: lis
             **({"face_ibug68_vertices": [int(i) for i in np.asarray(lm68)]}
                if lm68 is not None else {}),
             "scene": {"name": spec.name, "seed": spec.seed, "markers": bool(markers)},
+            # the person of the built-in family (facemanifold.identity): seed and parameters
+            **({"identity": spec.face.identity.to_dict()} if spec.face.identity is not None
+               else {}),
         },
     )
 
