@@ -87,23 +87,27 @@ def _n(name, sd, unit, meaning, mean=0.0, k=2.5):
 #: Every identity parameter, in draw order (the order is part of the seed's meaning).
 PARAMETERS: tuple[Parameter, ...] = (
     # head and face shape
-    _n("head_width", 0.06, "relative", "width of the whole head"),
-    _n("face_length", 0.07, "relative", "height of the face below the eyes"),
-    _n("forehead_height", 0.10, "relative", "height of the forehead above the brows"),
-    _n("jaw_width", 0.12, "relative", "width of the lower face at the jaw"),
-    _n("chin_length", 5.0, "mm", "chin extends downwards"),
-    _n("chin_projection", 4.0, "mm", "chin forward"),
-    _n("cheekbones", 3.5, "mm", "cheekbones outwards"),
-    _n("cheek_fullness", 4.0, "mm", "lower cheeks outwards (lean to full)"),
-    _n("brow_ridge", 2.5, "mm", "brow ridge forward"),
-    _n("nose_length", 0.12, "relative", "nose tip and alae downwards"),
-    _n("nose_width", 0.16, "relative", "width of the nose at the alae"),
-    _n("nose_bridge", 0.20, "relative", "projection of the nose from the face"),
+    _n("head_width", 0.07, "relative", "width of the whole head"),
+    _n("face_length", 0.09, "relative", "height of the face below the eyes"),
+    _n("forehead_height", 0.12, "relative", "height of the forehead above the brows"),
+    _n("jaw_width", 0.15, "relative", "width of the lower face at the jaw"),
+    _n("chin_length", 6.0, "mm", "chin extends downwards"),
+    _n("chin_projection", 5.0, "mm", "chin forward"),
+    _n("cheekbones", 4.5, "mm", "cheekbones outwards"),
+    _n("cheek_fullness", 5.0, "mm", "lower cheeks outwards (lean to full)"),
+    _n("brow_ridge", 3.0, "mm", "brow ridge forward"),
+    _n("nose_length", 0.15, "relative", "nose tip and alae downwards"),
+    _n("nose_width", 0.2, "relative", "width of the nose at the alae"),
+    _n("nose_bridge", 0.25, "relative", "projection of the nose from the face"),
     _n("eye_spacing", 2.5, "mm", "each eye moves outwards"),
     _n("eye_size", 0.07, "relative", "scale of each eye (eyeball, lids, opening)"),
-    _n("eye_tilt", 4.0, "deg", "canthal tilt: outer corners up"),
-    _n("mouth_width", 0.10, "relative", "width of the mouth"),
-    _n("lip_thickness", 0.22, "relative", "height and fullness of both lips"),
+    _n("eye_tilt", 5.0, "deg", "canthal tilt: outer corners up"),
+    _n("upper_lid", 0.16, "relative", "height of the upper lid's arc (the eye's opening)"),
+    _n("lower_lid", 0.18, "relative", "depth of the lower lid's arc"),
+    _n("brow_height", 2.5, "mm", "brows (and the skin they sit on) higher above the eyes"),
+    _n("brow_arch", 2.0, "mm", "the brows' outer halves raised (arched) or lowered (flat)"),
+    _n("mouth_width", 0.12, "relative", "width of the mouth"),
+    _n("lip_thickness", 0.28, "relative", "height and fullness of both lips"),
     _n("ear_size", 0.15, "relative", "size and protrusion of the ears"),
     # skin
     Parameter("skin_tone", "uniform", 0.0, 1.0, unit="0 light .. 1 dark",
@@ -218,6 +222,10 @@ class Identity:
 
     def iris_rgb(self):
         return EYE_COLOURS[self["eye_colour"]]
+
+    def lid_heights(self) -> tuple[float, float]:
+        """(upper, lower) lid arc heights relative to the built-in face's."""
+        return (1.0 + float(self["upper_lid"]), 1.0 + float(self["lower_lid"]))
 
     def hair_style(self) -> tuple[float, float, float]:
         return HAIR_STYLES[self["hair_style"]]

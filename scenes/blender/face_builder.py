@@ -86,13 +86,14 @@ def q_from_point(P: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- features
 
 
-def eye_contour(side: float) -> tuple[np.ndarray, np.ndarray]:
-    """Upper and lower lid margins (EYE_SEG + 1, 3) inner -> outer, at the same x values."""
+def eye_contour(side: float, lids: tuple[float, float] = (1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Upper and lower lid margins (EYE_SEG + 1, 3) inner -> outer, at the same x values;
+    ``lids`` scales the upper and lower arcs' heights (``EYE_UPPER``, ``EYE_LOWER``)."""
     t = np.linspace(0.0, 1.0, EYE_SEG + 1)
     dx = EYE_INNER[0] + t * (EYE_OUTER[0] - EYE_INNER[0])
     base = EYE_INNER[1] + t * (EYE_OUTER[1] - EYE_INNER[1])
-    up = base + EYE_UPPER * np.sin(np.pi * t**0.85) ** 0.95  # peak a little nasal of centre
-    lo = base - EYE_LOWER * np.sin(np.pi * t**1.15) ** 1.1  # lowest a little lateral
+    up = base + lids[0] * EYE_UPPER * np.sin(np.pi * t**0.85) ** 0.95  # peak a little nasal of centre
+    lo = base - lids[1] * EYE_LOWER * np.sin(np.pi * t**1.15) ** 1.1  # lowest a little lateral
     out = []
     for dy in (up, lo):
         z = np.sqrt(np.maximum(MARGIN_R**2 - dx**2 - dy**2, 0.0))
@@ -111,7 +112,7 @@ def _lip_profiles(x):
     return y_ui, y_li, y_ui + h_up, y_li - h_lo
 
 
-def landmark_targets() -> dict:
+def landmark_targets(lids: tuple[float, float] = (1.0, 1.0)) -> dict:
     """iBUG-68 index -> approximate 3-D target on the face (exact for eyes and lips' x)."""
     T = {}
     # jaw line 0..16: face outline from the right ear-level to the left
@@ -135,7 +136,7 @@ def landmark_targets() -> dict:
     # eyes 36..47 (exact, from the lid margins)
     for side, (inner, up_i, up_o, outer, lo_o, lo_i) in (
             (-1.0, (39, 38, 37, 36, 41, 40)), (1.0, (42, 43, 44, 45, 46, 47))):
-        up, lo = eye_contour(side)
+        up, lo = eye_contour(side, lids)
         k1, k2 = EYE_SEG // 3, 2 * EYE_SEG // 3
         T[inner], T[outer] = up[0], up[-1]
         T[up_i], T[up_o], T[lo_i], T[lo_o] = up[k1], up[k2], lo[k1], lo[k2]
@@ -362,15 +363,16 @@ def _spacing_mm(rho: np.ndarray) -> np.ndarray:
                      [3.0 * f, 3.2 * f, 4.2 * f, 7.0 * f, 12.0, 16.0, 16.0])
 
 
-def build_neutral_mesh(hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> dict:
+def build_neutral_mesh(hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0),
+                       lids: tuple[float, float] = (1.0, 1.0)) -> dict:
     """The skin as numpy arrays (head frame mm) plus its landmarks and feature masks
-    (``hair_style``: see ``_feature_masks``)."""
+    (``hair_style``: see ``_feature_masks``; ``lids``: see ``eye_contour``)."""
     from mathutils import Vector
     from mathutils.geometry import delaunay_2d_cdt
 
     R_APPROX = 100.0  # mm per radian of the parameter, for spacing only
-    contours = {s: eye_contour(s) for s in (1.0, -1.0)}
-    targets = landmark_targets()
+    contours = {s: eye_contour(s, lids) for s in (1.0, -1.0)}
+    targets = landmark_targets(lids)
 
     holes: list[list[int]] = []
     edges: list[tuple[int, int]] = []
@@ -729,7 +731,8 @@ def build_face(name: str = "face", collection=None, seed: int | None = None,
 
     coll = collection or bpy.context.scene.collection
     warp = IdentityWarp(identity) if identity is not None else None
-    data = build_neutral_mesh(identity.hair_style() if identity is not None else (0.0, 0.0, 1.0))
+    data = (build_neutral_mesh() if identity is None else
+            build_neutral_mesh(identity.hair_style(), identity.lid_heights()))
     P0, F = data["verts"], data["faces"]
     P = warp(P0) if warp is not None else P0
     skin = _mesh_object(f"{name}_skin", P, F, coll)

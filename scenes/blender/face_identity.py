@@ -21,8 +21,8 @@ from __future__ import annotations
 import numpy as np
 
 EYE_CENTRES = {1.0: np.array([32.0, 0.0, 0.0]), -1.0: np.array([-32.0, 0.0, 0.0])}
-EYE_RIGID_MM = 16.0  # within this of an eyeball centre the warp is the eye's similarity
-EYE_BLEND_MM = 9.0  # ... blended into the face's fields over this much further
+EYE_RIGID_MM = 14.2  # within this of an eyeball centre the warp is the eye's similarity
+EYE_BLEND_MM = 8.0  # ... blended into the face's fields over this much further
 
 
 def _s(t):
@@ -81,6 +81,9 @@ class IdentityWarp:
         D[:, 1] -= 4.0 * age * _g((ax - 42.0) / 14.0) * _g((Y + 92.0) / 16.0) * front
         # brow ridge forward
         D[:, 2] += v["brow_ridge"] * _g((Y - 16.0) / 7.0) * np.exp(-((X / 50.0) ** 4)) * front
+        # brows: the brow region up, its outer half arched
+        brow = _g((Y - 17.0) / 8.0) * _g((ax - 30.0) / 22.0) * front
+        D[:, 1] += (v["brow_height"] + v["brow_arch"] * _s((ax - 22.0) / 18.0)) * brow
         # nose: projection (bridge), length (tip and alae down), width at the alae
         nose_y = _s((Y + 52.0) / 6.0) * _s((10.0 - Y) / 8.0)
         nose = _g(X / 17.0) * nose_y * front
