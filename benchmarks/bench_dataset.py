@@ -4,9 +4,10 @@ quality and resolution.
 
 Usage: ``.venv/bin/python benchmarks/bench_dataset.py`` (or via benchmarks/run_all.py).
 Needs bpy. The same fixed spec (below: 320x240, preview, 4 frames with video, head motion,
-an expression event, an occluder in half the items) renders ``ITEMS`` items in each
-setting, each into a fresh folder. Items per minute count from the first submission to
-the last result; the wall time with the cluster's start is listed too. The machine's load
+an expression event, an occluder in half the items, a person of the face family each)
+renders ``ITEMS`` items in each setting, each into a fresh folder. Items per minute count
+from the first submission to the last result; the wall time with the cluster's start is
+listed too. The machine's load
 average is reported before and after each setting (a shared CPU inflates the times).
 """
 
@@ -34,6 +35,8 @@ name = "bench"
 seed = 1
 frames = 4
 quality = "preview"
+[face]
+identity_seed = {int = [0, 999999]}
 [camera]
 resolution = [320, 240]
 [lighting]

@@ -200,3 +200,19 @@ def _check_rotation(R: np.ndarray) -> np.ndarray:
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
         raise InputError("matrix is not a rotation (R^T R != I or det < 0)")
     return R
+
+
+def silhouette_point(candidates_cam: np.ndarray, anchor_cam: np.ndarray,
+                     outward_cam: np.ndarray, K: np.ndarray) -> int:
+    """The row of ``candidates_cam`` (m, 3) camera mm, points of one cross-section of a
+    surface, that projects furthest along the image direction of ``outward_cam`` (3,) from
+    ``anchor_cam`` (3,): the section's silhouette point in that direction. This is how a
+    face-outline landmark (iBUG 0-16) is found in each view ("landmark marching", Zhu et al.
+    2016): the annotated outline is the occluding contour, not a fixed surface point."""
+    C = check_points(candidates_cam, 3, "candidates_cam")
+    a = np.asarray(anchor_cam, dtype=float).reshape(1, 3)
+    o = np.asarray(outward_cam, dtype=float).reshape(1, 3)
+    pa, po = project(np.vstack([a, a + 10.0 * o / max(np.linalg.norm(o), 1e-12)]), K)
+    d = po - pa
+    d /= max(float(np.linalg.norm(d)), 1e-12)
+    return int(np.argmax((project(C, K) - pa) @ d))

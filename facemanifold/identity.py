@@ -47,6 +47,7 @@ class Parameter:
     weights: tuple[float, ...] = ()
     unit: str = ""
     meaning: str = ""
+    limits: tuple[float, float] | None = None  # values a spec may give (default: the draws')
 
     def draw(self, rng: np.random.Generator) -> Any:
         if self.kind == "normal":
@@ -60,6 +61,12 @@ class Parameter:
 
     @property
     def bounds(self) -> tuple[float, float] | None:
+        """The values a spec may give: ``limits``, else what the distribution draws."""
+        return self.limits if self.limits is not None else self.support
+
+    @property
+    def support(self) -> tuple[float, float] | None:
+        """The values the distribution draws (None for a choice)."""
         if self.kind == "normal":
             return self.clip
         if self.kind == "uniform":
@@ -102,6 +109,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     _n("eye_spacing", 2.5, "mm", "each eye moves outwards"),
     _n("eye_size", 0.07, "relative", "scale of each eye (eyeball, lids, opening)"),
     _n("eye_tilt", 5.0, "deg", "canthal tilt: outer corners up"),
+    _n("eye_socket", 2.5, "mm", "depth of the eye sockets (deep-set eyes)"),
     _n("upper_lid", 0.16, "relative", "height of the upper lid's arc (the eye's opening)"),
     _n("lower_lid", 0.18, "relative", "depth of the lower lid's arc"),
     _n("brow_height", 2.5, "mm", "brows (and the skin they sit on) higher above the eyes"),
@@ -109,13 +117,20 @@ PARAMETERS: tuple[Parameter, ...] = (
     _n("mouth_width", 0.12, "relative", "width of the mouth"),
     _n("lip_thickness", 0.28, "relative", "height and fullness of both lips"),
     _n("ear_size", 0.15, "relative", "size and protrusion of the ears"),
+    Parameter("shape_seed", "seed", meaning="seed of the face's own local shape: "
+              "DETAIL_BUMPS smooth bumps (scenes/blender/face_identity.py)"),
+    Parameter("shape_detail", "uniform", 1.0, 2.5, unit="mm",
+              meaning="sd of those bumps' heights (a spec may give 0 .. 4)", limits=(0.0, 4.0)),
     # skin
     Parameter("skin_tone", "uniform", 0.0, 1.0, unit="0 light .. 1 dark",
               meaning="position on the ten-tone skin scale SKIN_TONES (Monk-like)"),
     _n("skin_undertone", 0.5, "-1 cool .. 1 warm", "red/yellow balance of the skin", k=2.0),
+    _n("lip_tone", 0.5, "-1 pale .. 1 dark", "lip colour: close to the skin or darker and redder",
+       k=2.0),
     Parameter("texture_seed", "seed", meaning="seed of the skin's noise (pores, blotches, "
               "freckles)"),
-    Parameter("freckles", "uniform", 0.0, 1.0, unit="0 .. 1", meaning="freckle density"),
+    Parameter("freckles", "uniform", 0.0, 0.8, unit="0 .. 1", meaning="freckle density",
+              limits=(0.0, 1.0)),
     # eyes, brows, hair
     Parameter("eye_colour", "choice",
               options=("dark_brown", "brown", "hazel", "green", "blue", "grey"),
@@ -126,10 +141,13 @@ PARAMETERS: tuple[Parameter, ...] = (
               meaning="hair and brow colour (HAIR_COLOURS)"),
     Parameter("hair_style", "choice", options=("short", "high", "receding", "buzz", "bald"),
               weights=(0.35, 0.2, 0.2, 0.15, 0.1), meaning="hairline (HAIR_STYLES)"),
+    Parameter("beard", "choice", options=("none", "stubble", "moustache", "goatee", "full"),
+              weights=(0.60, 0.16, 0.09, 0.09, 0.06), meaning="facial hair (BEARD_STYLES)"),
     _n("brow_thickness", 0.25, "relative", "thickness and darkness of the brows"),
     # age
-    Parameter("age", "uniform", 18.0, 75.0, unit="years",
-              meaning="age cues: grey hair past 40, sagging jowls and deeper folds"),
+    Parameter("age", "uniform", 18.0, 70.0, unit="years",
+              meaning="age cues: grey hair past 50, sagging jowls (a spec may give 10 .. 100)",
+              limits=(10.0, 100.0)),
 )
 PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
 _BY_NAME = {p.name: p for p in PARAMETERS}
@@ -137,8 +155,9 @@ _BY_NAME = {p.name: p for p in PARAMETERS}
 #: the built-in face's own values (shape 0; its skin, eyes and hair)
 DEFAULT_VALUES: dict[str, Any] = {
     **{p.name: 0.0 for p in PARAMETERS if p.kind == "normal"},
-    "skin_tone": 0.31, "texture_seed": 0, "freckles": 0.5, "eye_colour": "blue",
-    "hair_colour": "dark_brown", "hair_style": "short", "age": 30.0,
+    "shape_seed": 0, "shape_detail": 0.0, "skin_tone": 0.31, "texture_seed": 0, "freckles": 0.5,
+    "eye_colour": "blue",
+    "hair_colour": "dark_brown", "hair_style": "short", "beard": "none", "age": 30.0,
 }
 
 #: ten skin tones, light to dark (linear RGB albedo), after the Monk Skin Tone scale's
@@ -175,8 +194,10 @@ HAIR_STYLES = {
     "buzz": (0.0, 2.0, 0.45),
     "bald": (0.0, 0.0, 0.0),
 }
-#: grey hair share as a function of age (years): none before 40, all by 80
-GREY_AGES = (40.0, 80.0)
+#: facial hair styles: the share of the style's area covered (stubble is a sparse full beard)
+BEARD_STYLES = {"none": 0.0, "stubble": 0.3, "moustache": 0.85, "goatee": 0.85, "full": 0.85}
+#: grey hair share as a function of age (years): none before 50, all by 100
+GREY_AGES = (50.0, 100.0)
 
 
 @dataclass(frozen=True)
@@ -207,6 +228,16 @@ class Identity:
         c = c * np.array([1.0 + 0.04 * u, 1.0, 1.0 - 0.08 * u])
         return tuple(float(x) for x in np.clip(c, 0.0, 1.0))
 
+    def lips_rgb(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(dark, light) linear RGB of the lips: the skin reddened and darkened by
+        ``lip_tone``."""
+        tone = np.asarray(self.skin_rgb())
+        k = 1.0 + 0.35 * float(self["lip_tone"])
+        red = np.array([0.62, 0.26, 0.27]) ** k
+        lo = tone * red * 0.85 + np.array([0.02, 0.0, 0.0])
+        hi = tone * red * 1.15 + np.array([0.03, 0.005, 0.005])
+        return tuple(float(x) for x in lo), tuple(float(x) for x in np.clip(hi, 0, 1))
+
     def grey_share(self) -> float:
         a0, a1 = GREY_AGES
         return float(np.clip((float(self["age"]) - a0) / (a1 - a0), 0.0, 1.0))
@@ -214,7 +245,7 @@ class Identity:
     def hair_rgb(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """(dark, light) linear RGB hair strands, greyed with age."""
         g = self.grey_share()
-        grey = (np.array([0.30, 0.30, 0.31]), np.array([0.62, 0.62, 0.63]))
+        grey = (np.array([0.16, 0.16, 0.165]), np.array([0.42, 0.42, 0.43]))
         out = []
         for c, gc in zip(HAIR_COLOURS[self["hair_colour"]], grey):
             out.append(tuple(float(x) for x in (1 - g) * np.asarray(c) + g * gc))
@@ -226,6 +257,11 @@ class Identity:
     def lid_heights(self) -> tuple[float, float]:
         """(upper, lower) lid arc heights relative to the built-in face's."""
         return (1.0 + float(self["upper_lid"]), 1.0 + float(self["lower_lid"]))
+
+    def beard(self) -> tuple[str, float]:
+        """(style name, cover 0..1) of the facial hair, for the beard mask."""
+        kind = self["beard"]
+        return ("full" if kind == "stubble" else kind, BEARD_STYLES[kind])
 
     def hair_style(self) -> tuple[float, float, float]:
         return HAIR_STYLES[self["hair_style"]]

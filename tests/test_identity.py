@@ -23,6 +23,7 @@ from _schema_fixtures import validate
 from facemanifold.errors import InputError
 from facemanifold.identity import (
     DEFAULT_VALUES,
+    GREY_AGES,
     HAIR_COLOURS,
     MAX_IDENTITY_SEED,
     PARAMETER_NAMES,
@@ -102,7 +103,7 @@ def test_draws_spread_over_their_distributions():
         if p.kind not in ("normal", "uniform"):
             continue
         x = np.array([d[p.name] for d in draws])
-        lo, hi = p.bounds
+        lo, hi = p.support
         if p.kind == "normal":
             assert abs(x.mean() - p.a) < 0.2 * p.b, p.name
             assert 0.8 * p.b < x.std() < 1.2 * p.b, p.name
@@ -229,11 +230,11 @@ def test_undertone_warms_the_skin():
 
 @pytest.mark.parametrize("colour", list(HAIR_COLOURS))
 def test_hair_greys_with_age(colour):
-    ages = np.linspace(18.0, 75.0, 58)
+    ages = np.linspace(18.0, 95.0, 78)
     idents = [make_identity(None, {"hair_colour": colour, "age": a}) for a in ages]
     grey = np.array([i.grey_share() for i in idents])
     assert np.all(np.diff(grey) >= 0) and grey[0] == 0 and grey[-1] > 0.5
-    young = ages <= 40
+    young = ages <= GREY_AGES[0]
     assert np.all(grey[young] == 0) and np.all(np.diff(grey[~young]) > 0)
     hair = np.array([np.concatenate(i.hair_rgb()) for i in idents])  # dark + light strands
     np.testing.assert_allclose(hair[young], np.concatenate(HAIR_COLOURS[colour])[None]

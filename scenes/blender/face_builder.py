@@ -364,9 +364,10 @@ def _spacing_mm(rho: np.ndarray) -> np.ndarray:
 
 
 def build_neutral_mesh(hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0),
-                       lids: tuple[float, float] = (1.0, 1.0)) -> dict:
+                       lids: tuple[float, float] = (1.0, 1.0),
+                       beard: tuple[str, float] = ("none", 0.0)) -> dict:
     """The skin as numpy arrays (head frame mm) plus its landmarks and feature masks
-    (``hair_style``: see ``_feature_masks``; ``lids``: see ``eye_contour``)."""
+    (``hair_style``, ``beard``: see ``_feature_masks``; ``lids``: see ``eye_contour``)."""
     from mathutils import Vector
     from mathutils.geometry import delaunay_2d_cdt
 
@@ -571,7 +572,7 @@ def build_neutral_mesh(hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0),
     mouth_below = np.where(inside, (P[:, 1] < mid).astype(float), np.nan)
     mouth_below[up_ids[1:-1]] = 0.0
     mouth_below[lo_ids[1:-1]] = 1.0
-    masks = _feature_masks(P, hair_style)
+    masks = _feature_masks(P, hair_style, beard)
     lip_poly = all_q[lip_poly_ids]
     lip = _inside(all_q, lip_poly).astype(float)
     lip[lip_poly_ids] = 1.0
@@ -579,6 +580,29 @@ def build_neutral_mesh(hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0),
     masks["lash"] = _lash_mask(P, contours)
     return {"verts": P, "faces": faces, "lm68_idx": lm68, "contours": contours,
             "n_special": n_special, "masks": masks, "mouth_below": mouth_below}
+
+
+def _beard_mask(P: np.ndarray, kind: str) -> np.ndarray:
+    """(n,) facial hair of one style on the built-in face: moustache (upper lip), goatee
+    (moustache + chin), full (cheeks, jaw and chin down to the neck) and stubble (full)."""
+    X, Y, Z = P[:, 0], P[:, 1], P[:, 2]
+    ax = np.abs(X)
+    front = smoothstep((Z + 20.0) / 20.0)
+    _, _, y_uo, y_lo = _lip_profiles(X)
+    moustache = (smoothstep((28.0 - ax) / 4.0) * smoothstep((Y - (y_uo + 0.8)) / 1.5)
+                 * smoothstep((-46.5 - Y) / 2.0) * front)
+    chin = (smoothstep((22.0 - ax) / 5.0) * smoothstep(((y_lo - 2.0) - Y) / 2.0)
+            * smoothstep((Y + 124.0) / 4.0) * front)
+    if kind == "moustache":
+        return moustache
+    if kind == "goatee":
+        return np.maximum(moustache, chin)
+    # full / stubble: below the cheekbones, round the jaw, not the neck's front far below
+    cheeks = (smoothstep((-30.0 - Y + 0.25 * np.maximum(ax - 30.0, 0.0)) / 6.0)
+              * smoothstep((Y + 138.0 - 0.3 * np.maximum(ax - 20.0, 0.0)) / 6.0)
+              * smoothstep((Z + 75.0) / 10.0) * smoothstep((ax - 0.0) / 1.0 + 1.0))
+    cheeks *= 1.0 - smoothstep((y_lo - 1.0 - Y) / 1.0) * smoothstep((Y - y_uo) / 1.0) * (ax < 26)
+    return np.maximum(np.maximum(moustache, chin), cheeks)
 
 
 def _inside(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -603,11 +627,14 @@ def _lash_mask(P: np.ndarray, contours: dict) -> np.ndarray:
     return out
 
 
-def _feature_masks(P: np.ndarray, hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> dict:
+def _feature_masks(P: np.ndarray, hair_style: tuple[float, float, float] = (0.0, 0.0, 1.0),
+                   beard: tuple[str, float] = ("none", 0.0)) -> dict:
     """Per-vertex colour masks in [0, 1]: lips, brows, nostrils, blush, hair.
 
     ``hair_style``: (hairline raised by mm, temples receding by mm, hair cover 0..1) as in
     ``facemanifold.identity.HAIR_STYLES``; cover 0 leaves a fringe round the back and sides.
+    ``beard``: (a ``facemanifold.identity.BEARD_STYLES`` name, cover 0..1): facial hair,
+    painted into the hair mask (same strands and colour).
     """
     X, Y, Z = P[:, 0], P[:, 1], P[:, 2]
     y_ui, y_li, y_uo, y_lo = _lip_profiles(X)
@@ -646,6 +673,9 @@ def _feature_masks(P: np.ndarray, hair_style: tuple[float, float, float] = (0.0,
         hair = hair * smoothstep((40.0 - Y) / 15.0) * np.maximum(back, side)
     elif cover < 1.0:
         hair = hair * cover
+    kind, beard_cover = beard
+    if kind != "none" and beard_cover > 0.0:
+        hair = np.maximum(hair, beard_cover * _beard_mask(P, kind) * (1.0 - np.clip(lip * 3.0, 0, 1)))
     return {"lip": lip, "brow": brow, "nostril": nostril, "blush": blush, "hair": hair}
 
 
@@ -732,7 +762,7 @@ def build_face(name: str = "face", collection=None, seed: int | None = None,
     coll = collection or bpy.context.scene.collection
     warp = IdentityWarp(identity) if identity is not None else None
     data = (build_neutral_mesh() if identity is None else
-            build_neutral_mesh(identity.hair_style(), identity.lid_heights()))
+            build_neutral_mesh(identity.hair_style(), identity.lid_heights(), identity.beard()))
     P0, F = data["verts"], data["faces"]
     P = warp(P0) if warp is not None else P0
     skin = _mesh_object(f"{name}_skin", P, F, coll)
@@ -745,12 +775,10 @@ def build_face(name: str = "face", collection=None, seed: int | None = None,
     if identity is None:
         me.materials.append(fmat.skin_material(f"{name}_skin", seed=seed))
     else:
-        tone = np.asarray(identity.skin_rgb())
-        lips = (tuple(tone * (0.55, 0.20, 0.22) + (0.02, 0.0, 0.0)),
-                tuple(tone * (0.75, 0.32, 0.35) + (0.03, 0.005, 0.005)))
         me.materials.append(fmat.skin_material(
-            f"{name}_skin", tone=tuple(tone), seed=int(identity["texture_seed"]),
-            hair_rgb=identity.hair_rgb(), lips_rgb=lips, freckles=float(identity["freckles"]),
+            f"{name}_skin", tone=identity.skin_rgb(), seed=int(identity["texture_seed"]),
+            hair_rgb=identity.hair_rgb(), lips_rgb=identity.lips_rgb(),
+            freckles=float(identity["freckles"]),
             brow_strength=1.0 + float(identity["brow_thickness"])))
 
     eye_centre = ({s_: np.array([s_ * EYE_X, 0.0, 0.0]) for s_ in (1.0, -1.0)} if warp is None
@@ -811,11 +839,36 @@ def build_face(name: str = "face", collection=None, seed: int | None = None,
     lower.matrix_parent_inverse = (rig.root.matrix_world @ bone.matrix_local.copy()
                                    @ _translation(bone.length)).inverted()
     rig.lm68_vertex_indices = data["lm68_idx"]
+    rig.outline_candidates = outline_candidates(P0, data["lm68_idx"])
     rig.eye_objects = eyes
     rig.eye_radius_mm = eye_r
     rig.margin_radius_mm = margin_r
     bpy.context.view_layer.update()
     return rig
+
+
+#: iBUG outline points found per view (the others are fixed vertices: the chin, 5-11, whose
+#: outline is the jaw's edge against the neck, not a silhouette against the background)
+OUTLINE_MARCHING = (0, 1, 2, 3, 4, 12, 13, 14, 15, 16)
+OUTLINE_BAND_MM = 1.8  # half-height of a cross-section's band of vertices
+OUTLINE_MIN_Z = -62.0  # the face, not the ear or the back of the head
+
+
+def outline_candidates(P0: np.ndarray, lm68: np.ndarray) -> dict:
+    """iBUG index -> (skin vertices across its horizontal cross-section of the face, outward
+    direction (3,) in the head frame), from the built-in face's vertices ``P0`` (n, 3) mm:
+    the vertices within ``OUTLINE_BAND_MM`` of the landmark's height, on its side, from 20
+    mm inside it to the ear (z > ``OUTLINE_MIN_Z``)."""
+    out = {}
+    for k in OUTLINE_MARCHING:
+        T = P0[lm68[k]]
+        side = np.sign(T[0])
+        sel = ((np.abs(P0[:, 1] - T[1]) < OUTLINE_BAND_MM) & (np.sign(P0[:, 0]) == side)
+               & (np.abs(P0[:, 0]) > abs(T[0]) - 20.0) & (P0[:, 2] > OUTLINE_MIN_Z)
+               & (P0[:, 2] < T[2] + 30.0))
+        rows = np.union1d(np.nonzero(sel)[0], [lm68[k]]).astype(np.int64)
+        out[k] = (rows, np.array([side, 0.0, 0.0]))
+    return out
 
 
 def _translation(length):

@@ -40,6 +40,21 @@ def _rz(deg):
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+#: the identity's own local shape: this many seeded bumps over the face
+DETAIL_BUMPS = 64
+
+
+def _detail_bumps(seed: int, amplitude_mm: float):
+    """(centres (k, 2) mm in x, y; radii (k,) mm; amplitudes (k,) mm) or None when 0."""
+    if amplitude_mm == 0.0:
+        return None
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xB0B5]))
+    c = np.column_stack([rng.uniform(-62.0, 62.0, DETAIL_BUMPS), rng.uniform(-125.0, 35.0, DETAIL_BUMPS)])
+    r = rng.uniform(7.0, 18.0, DETAIL_BUMPS)
+    a = rng.normal(0.0, amplitude_mm, DETAIL_BUMPS)
+    return c, r, a
+
+
 class IdentityWarp:
     """The identity's warp of head-frame points (mm); see the module docstring."""
 
@@ -47,6 +62,7 @@ class IdentityWarp:
         self.v = {k: float(v) for k, v in identity.as_dict().items()
                   if isinstance(v, int | float) and not isinstance(v, bool)}
         self.eye_scale = 1.0 + self.v["eye_size"]
+        self._detail = _detail_bumps(int(self.v.get("shape_seed", 0)), self.v.get("shape_detail", 0.0))
         self.eye_centre = {s: self._fields(c[None])[0] for s, c in EYE_CENTRES.items()}
         self._eye_rot = {s: _rz(s * self.v["eye_tilt"]) for s in EYE_CENTRES}
 
@@ -76,11 +92,16 @@ class IdentityWarp:
         cheek = v["cheekbones"] * _g((ax - 50.0) / 14.0) * _g((Y + 18.0) / 11.0)
         cheek += v["cheek_fullness"] * _g((ax - 44.0) / 17.0) * _g((Y + 66.0) / 19.0)
         age = float(np.clip((v["age"] - 30.0) / 45.0, 0.0, 1.0))
+        cheek = cheek + self._detail_field(P)
         D += (cheek * front)[:, None] * radial
         # age: jowls sag, the lower cheeks drop a little
         D[:, 1] -= 4.0 * age * _g((ax - 42.0) / 14.0) * _g((Y + 92.0) / 16.0) * front
         # brow ridge forward
         D[:, 2] += v["brow_ridge"] * _g((Y - 16.0) / 7.0) * np.exp(-((X / 50.0) ** 4)) * front
+        # eye sockets: the skin round each eye (lids excepted) set back or forward
+        for E in EYE_CENTRES.values():
+            de = np.linalg.norm(P - E, axis=1)
+            D[:, 2] -= v["eye_socket"] * _g((de - 19.0) / 7.0) * front
         # brows: the brow region up, its outer half arched
         brow = _g((Y - 17.0) / 8.0) * _g((ax - 30.0) / 22.0) * front
         D[:, 1] += (v["brow_height"] + v["brow_arch"] * _s((ax - 22.0) / 18.0)) * brow
@@ -104,6 +125,14 @@ class IdentityWarp:
         D[:, 0] += v["ear_size"] * 14.0 * sx * ear
         D[:, 1] += v["ear_size"] * 0.4 * (Y + 6.0) * ear
         return P + D
+
+    def _detail_field(self, P: np.ndarray) -> np.ndarray:
+        """(n,) mm: the sum of the identity's seeded bumps (its own local shape)."""
+        if self._detail is None:
+            return np.zeros(len(P))
+        c, r, a = self._detail
+        d2 = ((P[:, None, :2] - c[None]) ** 2).sum(-1) / (r[None] ** 2)
+        return (a[None] * np.exp(-d2)).sum(axis=1)
 
     # ----------------------------------------------------------------- the warp
     def eye_similarity(self, side: float, P: np.ndarray) -> np.ndarray:

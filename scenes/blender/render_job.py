@@ -67,6 +67,10 @@ MOTION_STEPS = 3
 # A landmark is visible unless something lies more than this far in front of it along the line
 # of sight: a corner tucked a millimetre into a lid crease still counts as seen.
 VISIBILITY_EPS_MM = 2.0
+# An outline landmark lies on the silhouette, where the line of sight grazes the skin: its
+# visibility is that of a point this far past it (outwards), which only another object
+# (the occluder, an ear) can hide.
+OUTLINE_VISIBILITY_MM = 2.0
 
 
 def emit(kind: str, *parts) -> None:
@@ -640,6 +644,9 @@ class JobScene:
     markers: list  # test-mode markers at the 68 landmarks (empty unless --markers)
     occluders: OccluderGeometry  # everything that can hide a landmark
     idx68: np.ndarray  # (68,) skin vertex of each iBUG-68 landmark (the 42 are rows IBUG68_INDICES)
+    # outline landmarks found per view: iBUG index -> (candidate skin vertices, outward
+    # direction in the head frame); None: every landmark is its fixed vertex (imported faces)
+    contour: dict | None = None
 
     @property
     def moving(self) -> list:
@@ -709,7 +716,8 @@ def set_up_scene(spec: SceneSpec, *, markers: bool, marker_radius_mm: float,
                 ob.cycles.motion_steps = MOTION_STEPS
     return JobScene(scene=scene, rig=rig, K=K, cam_pos_m=np.array(cam.matrix_world.translation),
                     lights=lights, occluder=occluder, markers=marker_obs,
-                    occluders=OccluderGeometry(list(rig.objects) + [occluder]), idx68=idx68)
+                    occluders=OccluderGeometry(list(rig.objects) + [occluder]), idx68=idx68,
+                    contour=getattr(rig, "outline_candidates", None))
 
 
 def neutral_shape(js: JobScene, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -748,12 +756,19 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
         if self_check_mm > 0.05:
             raise RuntimeError(f"frame {f}: landmarks_head_mm() disagrees with the evaluated skin "
                                f"by {self_check_mm:.3f} mm (root transform not the head frame?)")
+    if js.contour:
+        X_head, X_cam = outline_landmarks(js, depsgraph, R, t, X_head, X_cam)
+        X_world = cv.camera_to_world_m(X_cam, R_CAM, T_CAM)
     if js.markers:
         for m, p in zip(js.markers, X_world):
             m.location = p.tolist()
         depsgraph = bpy.context.evaluated_depsgraph_get()
     V_occ, T_occ = js.occluders.camera_frame(depsgraph, R_CAM, T_CAM)
     vis = ~occluded_by_triangles(X_cam, V_occ, T_occ)
+    if js.contour:  # an outline point is seen edge-on: test the ray just past it instead
+        keys = sorted(js.contour)
+        past = np.array([X_cam[k] + OUTLINE_VISIBILITY_MM * (R @ js.contour[k][1]) for k in keys])
+        vis[keys] = ~occluded_by_triangles(past, V_occ, T_occ)
     disagree = 0
     if cross_check:
         ref = visibility_raycast(js.scene, depsgraph, X_world, js.cam_pos_m,
@@ -761,6 +776,33 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
         disagree = int(np.sum(ref != vis))
     return (FrameTruth(head68=X_head, camera68=X_cam, visible68=vis, verts_cam=V_occ),
             self_check_mm, disagree)
+
+
+def outline_landmarks(js: JobScene, depsgraph, R, t, X_head, X_cam):
+    """The face-outline landmarks of this view: each of ``js.contour``'s iBUG points on a
+    side turned away from the camera (its outward direction points away along the line of
+    sight: both sides, slightly, in a frontal view) becomes the silhouette point of its
+    cross-section (``facemanifold.geometry.silhouette_point``), as annotators mark the
+    outline there; on the side turned towards the camera the fixed vertex is in plain view
+    and stays ("landmark marching", Zhu et al. 2016). Returns (X_head, X_cam) (68, 3) with
+    the marched rows replaced."""
+    from facemanifold.geometry import silhouette_point
+
+    keys = sorted(js.contour)
+    idx = np.concatenate([js.contour[k][0] for k in keys])
+    C_head = skin_points_head_mm(js.rig, depsgraph, idx)
+    C_cam = C_head @ R.T + t
+    X_head, X_cam = X_head.copy(), X_cam.copy()
+    start = 0
+    for k in keys:
+        rows, outward = js.contour[k]
+        sl = slice(start, start + len(rows))
+        start += len(rows)
+        if np.dot(R @ outward, X_cam[k]) < 0.0:  # turned towards the camera
+            continue
+        i = silhouette_point(C_cam[sl], X_cam[k], R @ outward, js.K)
+        X_head[k], X_cam[k] = C_head[sl][i], C_cam[sl][i]
+    return X_head, X_cam
 
 
 def key_motion(js: JobScene, spec: SceneSpec, f: int) -> None:
