@@ -43,7 +43,7 @@ def identity_spec(seed: int, size: tuple[int, int], quality: str) -> str:
     lines = [f'name = "identity_{seed}"', "fps = 25", f"frames = {len(FRAMES)}",
              f"seed = {seed % 100000}", f'quality = "{quality}"', "", "[face]",
              f"identity_seed = {seed}", "", "[camera]", f"resolution = [{size[0]}, {size[1]}]",
-             "focal_mm = 50.0", "distance_mm = 650.0", "", '[lighting]', 'rig = "studio"']
+             "focal_mm = 50.0", "distance_mm = 650.0"]
     for f, ((yaw, pitch, roll), expr) in enumerate(FRAMES):
         lines += ["", "[[pose]]", f"frame = {f}", f"yaw = {yaw}", f"pitch = {pitch}",
                   f"roll = {roll}"]

@@ -114,27 +114,27 @@ def _map(nodes, links, value, lo, hi):
     return m.outputs["Result"]
 
 
-def _brow_arch(nodes, links, rest):
+def _brow_arch(nodes, links, rest, drop_mm: float = 0.0):
     """The eyebrow arch shared by ``_brow_band`` and ``_brow_zone``: the rest position's
-    XYZ split, |x|, the distance from the arch y = 19.5 - 0.0125 (|x| - 30)^2 and the
-    band's half-width before its wobble (4.5 mm medially, tapering by 0.065 per mm)."""
+    XYZ split, |x|, the distance from the arch y = 19.5 - drop_mm - 0.0125 (|x| - 30)^2 and
+    the band's half-width before its wobble (4.5 mm medially, tapering by 0.065 per mm)."""
     sep = nodes.new("ShaderNodeSeparateXYZ")
     links.new(rest, sep.inputs["Vector"])
     ax = _math(nodes, links, "ABSOLUTE", sep.outputs["X"])
     dx = _math(nodes, links, "SUBTRACT", ax, 30.0)
-    yc = _math(nodes, links, "SUBTRACT", 19.5, _math(nodes, links, "MULTIPLY",
+    yc = _math(nodes, links, "SUBTRACT", 19.5 - drop_mm, _math(nodes, links, "MULTIPLY",
                                                       _math(nodes, links, "MULTIPLY", dx, dx), 0.0125))
     dist = _math(nodes, links, "ABSOLUTE", _math(nodes, links, "SUBTRACT", sep.outputs["Y"], yc))
     half0 = _math(nodes, links, "SUBTRACT", 4.5 + 0.065 * 12.0, _math(nodes, links, "MULTIPLY", ax, 0.065))
     return sep, ax, dist, half0
 
 
-def _brow_band(nodes, links, rest, noise_vec=None):
+def _brow_band(nodes, links, rest, noise_vec=None, drop_mm: float = 0.0):
     """Eyebrow mask computed per shading point from the rest position (mm), so its edge is
     smooth whatever the mesh density: an arch y = 19.5 - 0.0125 (|x| - 30)^2, 4.5 mm half-width
     medially tapering to 2.2 mm at the tail, for 10 < |x| < 51 on the front of the head.
     ``noise_vec``: where the edge's wobble noise reads (default ``rest``; the seed's offset)."""
-    sep, ax, dist, half = _brow_arch(nodes, links, rest)
+    sep, ax, dist, half = _brow_arch(nodes, links, rest, drop_mm)
     # a ragged edge: the band's half-width wobbles with fine noise (hairs)
     wob = _noise(nodes, links, rest if noise_vec is None else noise_vec, 3.0, 2.0, 0.6)
     half = _math(nodes, links, "ADD", half, _math(nodes, links, "MULTIPLY",
@@ -158,7 +158,7 @@ def texture_offset_mm(seed) -> tuple[float, float, float] | None:
 
 def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bool = True,
                   seed: int | None = None, hair_rgb=None, lips_rgb=None, freckles: float = 0.5,
-                  brow_strength: float = 1.0):
+                  brow_strength: float = 1.0, brow_drop_mm: float = 0.0):
     """Skin + lips + brows + nostrils + hair, all on one mesh via point-attribute masks.
 
     ``features=False`` (an imported face): no analytic brows; masks that the mesh lacks read 0.
@@ -168,7 +168,10 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     brow band, hair line, ...) are never shifted (only the brow edge's fine wobble is).
     ``hair_rgb``: (dark, light) linear RGB strands of hair and brows (default dark brown);
     ``lips_rgb``: (dark, light) lip colours (default: a red); ``freckles``: 0..1 density
-    (0.5: the default); ``brow_strength``: scales the brows' cover (1: the default).
+    (0.5: the default); ``brow_strength``: scales the brows' cover (1: the default);
+    ``brow_drop_mm``: the painted brows this much lower on the skin (0: the default, the
+    brow landmarks along the brows' middle; ``BROW_UPPER_EDGE_DROP_MM``: along their upper
+    edge, as iBUG annotates them).
     """
 
     mat, nodes, links, bsdf = _principled_material(name)
@@ -210,7 +213,7 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     lip_col = _ramp(nodes, links, lip_n, [(0.3, (*lip_lo, 1)), (0.7, (*lip_hi, 1))])
     col = _mix(nodes, links, lipm, skin_col, lip_col)
     # brows: streaky hair along x
-    browm = (_brow_band(nodes, links, rest_mask, rest) if features
+    browm = (_brow_band(nodes, links, rest_mask, rest, brow_drop_mm) if features
              else _attr(nodes, "mask_brow").outputs["Fac"])
     mapn = nodes.new("ShaderNodeMapping")
     mapn.inputs["Scale"].default_value = (0.5, 2.6, 1.0)
@@ -273,7 +276,7 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
     hair_only = principled("skin_hair", _lash_nostril(nodes, links, _mix(nodes, links, hairm, skin_col, hcol)),
                            _math(nodes, links, "ADD", SKIN_ROUGHNESS,
                                  _math(nodes, links, "MULTIPLY", hairm, 0.25)))
-    brow_zone = (_brow_zone(nodes, links, rest_mask) if features
+    brow_zone = (_brow_zone(nodes, links, rest_mask, brow_drop_mm) if features
                  else _nonzero(nodes, links, browm))
     lip_or_brow = _math(nodes, links, "MAXIMUM", _nonzero(nodes, links, lipm), brow_zone)
     any_zone = _math(nodes, links, "MAXIMUM", _nonzero(nodes, links, hairm), lip_or_brow)
@@ -293,6 +296,8 @@ def skin_material(name: str = "face_skin", tone=(0.60, 0.42, 0.33), features: bo
 
 
 SKIN_ROUGHNESS = 0.52
+#: brows painted this much lower put the brow landmarks on their upper edge (iBUG)
+BROW_UPPER_EDGE_DROP_MM = 3.5
 SKIN_SPECULAR = 0.35
 
 
@@ -310,13 +315,13 @@ def _nonzero(nodes, links, value):
     return _math(nodes, links, "GREATER_THAN", _math(nodes, links, "ABSOLUTE", value), 0.0)
 
 
-def _brow_zone(nodes, links, rest):
+def _brow_zone(nodes, links, rest, drop_mm: float = 0.0):
     """1.0 on a superset of where ``_brow_band`` can be non-zero, else 0.0 (no noise read).
 
     The band is 0 unless ``half - dist > -0.1`` with ``half = half0 + 2.4 (wob - 0.5)`` and the
     noise ``wob`` within [-0.02, 1.02], i.e. unless ``half0 - dist > -1.35``; this tests
     ``> -3``. Likewise 9 < |x| < 52 and z > -2 are widened by 0.5 mm."""
-    sep, ax, dist, half0 = _brow_arch(nodes, links, rest)
+    sep, ax, dist, half0 = _brow_arch(nodes, links, rest, drop_mm)
     near = _math(nodes, links, "GREATER_THAN", _math(nodes, links, "SUBTRACT", half0, dist), -3.0)
     lat = _math(nodes, links, "MULTIPLY", _math(nodes, links, "GREATER_THAN", ax, 8.5),
                 _math(nodes, links, "LESS_THAN", ax, 52.5))
