@@ -64,6 +64,7 @@ def parse_seeds(text: str) -> list[int]:
 
 def write_sheet(dirs: list[Path], path: Path) -> None:
     """Neutral (frame 0) and the seed's expression (frame 1) of each identity, side by side."""
+    import cv2
     import numpy as np
 
     from facemanifold.io.groundtruth import load_groundtruth
@@ -75,14 +76,19 @@ def write_sheet(dirs: list[Path], path: Path) -> None:
         frames, _ = read_video(d / "video.mp4", max_frames=2)
         gt = load_groundtruth(d)
         seed = int(d.name.split("_")[1])
+        # one square crop round the neutral face's 68 points (and the head above them)
+        pts = gt.landmarks68_2d[0]
+        cx, cy = pts[:, 0].mean(), pts[:, 1].min() + 0.3 * np.ptp(pts[:, 1])
+        half = 0.95 * np.ptp(pts[:, 0])
+        h, w = frames[0].shape[:2]
+        x0, y0 = int(max(cx - half, 0)), int(max(cy - 1.1 * half, 0))
+        x1, y1 = int(min(cx + half, w)), int(min(cy + 0.9 * half, h))
         for f in (0, 1):
-            h, w = frames[f].shape[:2]
-            crop = frames[f][:, w // 8: w - w // 8]  # the face fills the middle
-            images.append(np.ascontiguousarray(crop))
+            images.append(np.ascontiguousarray(cv2.resize(frames[f][y0:y1, x0:x1], (200, 200),
+                                                          interpolation=cv2.INTER_AREA)))
             points.append(np.full((0, 2), np.nan))
             visible.append(np.zeros(0, bool))
             labels.append(f"id {seed}" if f == 0 else FACE_EXPRESSIONS[seed % len(FACE_EXPRESSIONS)])
-        del gt
     write_contact_sheet(path, images, points, visible, labels, columns=8, tile_width=200)
 
 

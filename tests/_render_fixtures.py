@@ -39,10 +39,12 @@ def marker_centroids(frame_png: Path, backdrop: np.ndarray | None = None,
 
 
 def marker_errors(points_2d: np.ndarray, centroids: np.ndarray, min_gap_px: float,
-                  image_size: tuple[int, int] | None = None) -> np.ndarray:
+                  image_size: tuple[int, int] | None = None, keep=None) -> np.ndarray:
     """For every landmark (n, 2) with no other within ``min_gap_px`` (blobs closer than that
     merge) and, given the ``image_size`` (W, H), at least ``min_gap_px`` / 2 inside the frame
-    (a cut blob's centroid moves): the distance (px) to the nearest marker centroid."""
+    (a cut blob's centroid moves): the distance (px) to the nearest marker centroid.
+    ``keep`` (n,) bool, optional: report only these landmarks (the others still count as
+    neighbours)."""
     P = np.asarray(points_2d, float)
     D = np.linalg.norm(P[:, None] - P[None], axis=2)
     np.fill_diagonal(D, np.inf)
@@ -50,6 +52,8 @@ def marker_errors(points_2d: np.ndarray, centroids: np.ndarray, min_gap_px: floa
     if image_size is not None:
         m = min_gap_px / 2
         isolated &= np.all((P > m) & (P < np.asarray(image_size) - 1 - m), axis=1)
+    if keep is not None:
+        isolated &= np.asarray(keep, bool)
     if len(centroids) == 0:
         return np.full(int(isolated.sum()), np.inf)
     return np.linalg.norm(centroids[None] - P[isolated][:, None], axis=2).min(axis=1)

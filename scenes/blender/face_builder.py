@@ -840,7 +840,8 @@ def build_face(name: str = "face", collection=None, seed: int | None = None,
     lower.matrix_parent_inverse = (rig.root.matrix_world @ bone.matrix_local.copy()
                                    @ _translation(bone.length)).inverted()
     lm68 = data["lm68_idx"].copy()
-    lm68[:17] = outline_rest_vertices(P0, F)  # the 68-point truth's outline (not the rig's)
+    for k, i in outline_cheek_vertices(P0).items():  # the 68-point truth's (not the rig's)
+        lm68[k] = i
     rig.lm68_vertex_indices = lm68
     rig.outline_candidates = outline_candidates(P0, lm68)
     rig.eye_objects = eyes
@@ -857,54 +858,31 @@ OUTLINE_BAND_MM = 2.5  # half-width of a cross-section's band of vertices
 OUTLINE_MIN_Z = -62.0  # the face, not the ear or the back of the head
 
 
-OUTLINE_CENTRE = np.array([0.0, -45.0])  # (x, y) mm: the outline's rays start here
+OUTLINE_CENTRE = np.array([0.0, -45.0])  # (x, y) mm: the cheeks' rays start here
 OUTLINE_TOP_Y = 1.0  # points 0 and 16 at the height of the outer eye corners
-OUTLINE_EDGE_NZ = 0.05  # a cheek vertex with its normal's z below this is turned away (frontal)
-OUTLINE_CHEEKS = (0, 1, 2, 3, 13, 14, 15, 16)  # the others (4-12) end at the jaw's edge: where
-# the skin's normal leans from the camera towards the ray (down and out, over the neck)
-OUTLINE_JAW_EDGE = 0.35  # ... past z = this x its component along the ray (~70 degrees)
-OUTLINE_LOWEST_Y = CHIN_Y - 20.0  # never the neck below the chin
-OUTLINE_START_MM = 38.0  # the rays' walk starts this far out (past the mouth and nose)
+OUTLINE_CHEEKS = (0, 1, 2, 3, 13, 14, 15, 16)  # on the cheeks' silhouette (the rest: jaw, chin)
+OUTLINE_VIEW_MM = 650.0  # the frontal view the cheeks' points are the silhouette of
 
 
-def vertex_normals(P: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(n, 3) unit area-weighted vertex normals of a triangle mesh (outward for CCW faces)."""
-    a, b, c = P[faces[:, 0]], P[faces[:, 1]], P[faces[:, 2]]
-    fn = np.cross(b - a, c - a)
-    N = np.zeros_like(P)
-    for i in range(3):
-        np.add.at(N, faces[:, i], fn)
-    return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
-
-
-def outline_rest_vertices(P0: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(17,) skin vertices of iBUG points 0-16 on the built-in face's frontal outline: along
-    17 rays in the image plane from ``OUTLINE_CENTRE`` (from the right temple at the eye
-    corners' height round the chin to the left), the outermost vertex of the ray's band
-    before the skin turns away from a frontal camera: the cheek's silhouette at the sides
-    (normal z < ``OUTLINE_EDGE_NZ``), the jaw's edge over the neck below (normal z <
-    ``OUTLINE_JAW_EDGE`` x its component along the ray)."""
-    N = vertex_normals(P0, faces)
+def outline_cheek_vertices(P0: np.ndarray) -> dict:
+    """iBUG index -> skin vertex, for the cheeks' outline points (``OUTLINE_CHEEKS``) of the
+    built-in face: along rays in the image plane from ``OUTLINE_CENTRE`` (as if the 17
+    outline points ran evenly from the temples at the eye corners' height round the chin),
+    the vertex of the ray's band of skin (the face, not the ear) that projects furthest out
+    in a frontal view from ``OUTLINE_VIEW_MM``: the cheek's silhouette. The jaw's and chin's
+    points (4-12) stay the face's own landmark vertices, on the front of the jaw."""
     a = np.pi * np.arange(17) / 16.0
     targets = np.column_stack([-70.0 * np.cos(a), OUTLINE_TOP_Y + (CHIN_Y - OUTLINE_TOP_Y) * np.sin(a)])
+    img = P0[:, :2] * (OUTLINE_VIEW_MM / (OUTLINE_VIEW_MM - P0[:, 2:3]))  # pinhole at z = D
     rel = P0[:, :2] - OUTLINE_CENTRE
-    out = np.empty(17, dtype=np.int64)
-    for k, tgt in enumerate(targets):
-        u = (tgt - OUTLINE_CENTRE) / np.linalg.norm(tgt - OUTLINE_CENTRE)
-        along = rel @ u
-        across = np.abs(rel @ np.array([-u[1], u[0]]))
-        band = np.nonzero((across < OUTLINE_BAND_MM) & (along > OUTLINE_START_MM)
-                          & (P0[:, 2] > OUTLINE_MIN_Z)
-                          & (P0[:, 1] > OUTLINE_LOWEST_Y))[0]
-        band = band[np.argsort(along[band])]
-        n_out = N[band, :2] @ u
-        limit = (OUTLINE_EDGE_NZ * np.maximum(n_out, 0.0) if k in OUTLINE_CHEEKS
-                 else OUTLINE_JAW_EDGE * n_out)
-        turned = np.nonzero(N[band, 2] < np.maximum(limit, OUTLINE_EDGE_NZ))[0]
-        stop = turned[0] if len(turned) else len(band)
-        if stop == 0:
-            raise RuntimeError(f"outline point {k}: no front-facing skin along its ray")
-        out[k] = band[stop - 1]
+    out = {}
+    for k in OUTLINE_CHEEKS:
+        u = (targets[k] - OUTLINE_CENTRE) / np.linalg.norm(targets[k] - OUTLINE_CENTRE)
+        band = np.nonzero((np.abs(rel @ np.array([-u[1], u[0]])) < OUTLINE_BAND_MM)
+                          & (rel @ u > 0.0) & (P0[:, 2] > OUTLINE_MIN_Z))[0]
+        if len(band) == 0:
+            raise RuntimeError(f"outline point {k}: no skin along its ray")
+        out[k] = int(band[np.argmax((img[band] - OUTLINE_CENTRE) @ u)])
     return out
 
 

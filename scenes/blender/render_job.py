@@ -68,9 +68,9 @@ MOTION_STEPS = 3
 # of sight: a corner tucked a millimetre into a lid crease still counts as seen.
 VISIBILITY_EPS_MM = 2.0
 # An outline landmark lies on the silhouette, where the line of sight grazes the skin: its
-# visibility is that of a point this far past it (outwards), which only another object
-# (the occluder, an ear) can hide.
-OUTLINE_VISIBILITY_MM = 2.0
+# visibility is that of a point this far past it (outwards, across the outline in the
+# image), which only something else (the occluder, the nose or an ear) can hide.
+OUTLINE_VISIBILITY_MM = 4.0
 
 
 def emit(kind: str, *parts) -> None:
@@ -767,8 +767,15 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
     vis = ~occluded_by_triangles(X_cam, V_occ, T_occ)
     if js.contour:  # an outline point is seen edge-on: test the ray just past it instead
         keys = sorted(js.contour)
-        past = np.array([X_cam[k] + OUTLINE_VISIBILITY_MM * (R @ js.contour[k][1]) for k in keys])
-        vis[keys] = ~occluded_by_triangles(past, V_occ, T_occ)
+        uv = X_cam[:, :2] / X_cam[:, 2:3]  # normalised image coordinates
+        centre = uv.mean(axis=0)
+        past = []
+        for k in keys:  # outwards across the outline in the image (its neighbours' normal)
+            tang = uv[min(k + 1, 16)] - uv[max(k - 1, 0)]
+            n = np.array([tang[1], -tang[0]])
+            n *= np.sign(np.dot(n, uv[k] - centre)) / max(np.linalg.norm(n), 1e-12)
+            past.append(X_cam[k] + OUTLINE_VISIBILITY_MM * np.array([n[0], n[1], 0.0]))
+        vis[keys] = ~occluded_by_triangles(np.array(past), V_occ, T_occ)
     disagree = 0
     if cross_check:
         ref = visibility_raycast(js.scene, depsgraph, X_world, js.cam_pos_m,
@@ -828,8 +835,12 @@ def key_motion(js: JobScene, spec: SceneSpec, f: int) -> None:
     for k in range(len(times) if js.markers else 0):  # the markers follow the skin
         rig.root.matrix_world = _root_matrix(R[k], t[k])
         rig.set_activations({e: float(act[k, i]) for i, e in enumerate(EXPRESSIONS)})
-        X = skin_points_head_mm(rig, bpy.context.evaluated_depsgraph_get(), js.idx68)
-        marker_world.append(cv.camera_to_world_m(X @ R[k].T + t[k], R_CAM, T_CAM))
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        X = skin_points_head_mm(rig, depsgraph, js.idx68)
+        X_cam = X @ R[k].T + t[k]
+        if js.contour:  # the outline as the ground truth has it at that time
+            X, X_cam = outline_landmarks(js, depsgraph, R[k], t[k], X, X_cam)
+        marker_world.append(cv.camera_to_world_m(X_cam, R_CAM, T_CAM))
     euler = None
     for k, tau in enumerate(times):
         loc, quat, _ = Matrix(cv.root_matrix_world(R[k], t[k], R_CAM, T_CAM).tolist()).decompose()

@@ -124,7 +124,13 @@ def test_quick_render_writes_consistent_groundtruth(quick):
     np.testing.assert_allclose(np.asarray(mesh.vertices)[idx], gt.neutral_shape, atol=0.05)
     idx68 = np.asarray(gt.extra["face_ibug68_vertices"])
     assert idx68.shape == (68,) and np.array_equal(idx68[sub], idx)
-    np.testing.assert_allclose(np.asarray(mesh.vertices)[idx68], gt.landmarks68_3d_head[0], atol=0.6)
+    # fixed points at their vertices; the outline's (0-4, 12-16) marched onto the silhouette,
+    # still skin vertices of the neutral mesh (frame 0 is neutral)
+    V = np.asarray(mesh.vertices)
+    fixed = [k for k in range(68) if not (k <= 4 or 12 <= k <= 16)]
+    np.testing.assert_allclose(V[idx68[fixed]], gt.landmarks68_3d_head[0, fixed], atol=0.6)
+    for k in set(range(68)) - set(fixed):
+        assert np.linalg.norm(V - gt.landmarks68_3d_head[0, k], axis=1).min() < 0.6, k
     header = (out / "face.ply").read_bytes()[:4000].split(b"end_header")[0].decode("ascii")
     assert "landmark_vertex_indices " + " ".join(map(str, idx)) in header
     lab = np.asarray(mesh.metadata["_ply_raw"]["vertex"]["data"]["landmark"]).ravel()
@@ -347,7 +353,7 @@ def test_errors_are_clear_and_leave_no_partial_outputs(quick, tmp_path):
     crashing.write_text(f"#!{sys.executable}\n" + textwrap.dedent("""\
         import os, sys
         from scenes.blender import face_builder, render_job
-        face_builder.build_face = os.abort
+        face_builder.build_face = lambda *args, **kwargs: os.abort()
         sys.exit(render_job.main(sys.argv[3:]))  # argv: -m scenes.blender.render_job ARGS
         """))
     crashing.chmod(0o755)

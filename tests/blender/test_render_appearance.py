@@ -18,6 +18,9 @@ from facemanifold.io.groundtruth import load_groundtruth
 from facemanifold.render import render_scene
 from facemanifold.scenespec import load_spec
 
+#: the 68 points that are fixed skin points (not the outline's 0-4 and 12-16)
+SURFACE_POINTS = np.array([not (k <= 4 or 12 <= k <= 16) for k in range(68)])
+
 pytestmark = pytest.mark.blender
 
 
@@ -101,8 +104,11 @@ def test_markers_under_motion_blur_at_rest_and_in_motion(tmp_path):
         cents, area = marker_centroids(tmp_path / "out" / "frames" / f"{f:05d}.png", backdrop)
         areas[f] = np.median(area)
         # streaks of markers closer than 10 px merge
-        err = marker_errors(gt.landmarks68_2d[f], cents, min_gap_px=10.0, image_size=gt.image_size)
-        assert len(err) >= 25
+        # the outline points (0-4, 12-16) are no fixed skin point: they step from vertex to
+        # vertex of the silhouette over the shutter, so their streaks are not centred
+        err = marker_errors(gt.landmarks68_2d[f], cents, min_gap_px=10.0, image_size=gt.image_size,
+                            keep=SURFACE_POINTS)
+        assert len(err) >= 20
         limit = 0.25 if f in (0, 4) else 0.3
         assert err.max() < limit, f"frame {f}: marker centroid off by {err.max():.3f} px"
     assert areas[2] > 1.2 * areas[0] and areas[2] > 1.2 * areas[4]  # blurred in motion only
