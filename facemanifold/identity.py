@@ -267,12 +267,17 @@ class Identity:
         return HAIR_STYLES[self["hair_style"]]
 
 
+def _check_seed(value: Any, field: str) -> int:
+    """``value`` as a seed (an integer 0 .. MAX_IDENTITY_SEED); InputError names ``field``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_IDENTITY_SEED:
+        raise InputError(f"{field}: must be an integer in [0, {MAX_IDENTITY_SEED}], got {value!r}")
+    return int(value)
+
+
 def draw_identity(seed: int) -> Identity:
     """The identity of ``identity_seed = seed``: every parameter drawn in table order from a
     generator seeded by ``seed`` alone."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= MAX_IDENTITY_SEED:
-        raise InputError(f"face.identity_seed: must be an integer in [0, {MAX_IDENTITY_SEED}], "
-                         f"got {seed!r}")
+    seed = _check_seed(seed, "face.identity_seed")
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x1DE4717]))
     return Identity(seed, tuple((p.name, p.draw(rng)) for p in PARAMETERS))
 
@@ -288,10 +293,7 @@ def check_value(name: str, value: Any, path: str = "face.identity") -> Any:
             raise InputError(f"{path}.{name}: must be one of {list(p.options)}, got {value!r}")
         return value
     if p.kind == "seed":
-        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_IDENTITY_SEED:
-            raise InputError(f"{path}.{name}: must be an integer in [0, {MAX_IDENTITY_SEED}], "
-                             f"got {value!r}")
-        return int(value)
+        return _check_seed(value, f"{path}.{name}")
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise InputError(f"{path}.{name}: must be a finite number, got {value!r}")
     lo, hi = p.bounds

@@ -600,7 +600,7 @@ def _beard_mask(P: np.ndarray, kind: str) -> np.ndarray:
     # full / stubble: below the cheekbones, round the jaw, not the neck's front far below
     cheeks = (smoothstep((-30.0 - Y + 0.25 * np.maximum(ax - 30.0, 0.0)) / 6.0)
               * smoothstep((Y + 138.0 - 0.3 * np.maximum(ax - 20.0, 0.0)) / 6.0)
-              * smoothstep((Z + 75.0) / 10.0) * smoothstep((ax - 0.0) / 1.0 + 1.0))
+              * smoothstep((Z + 75.0) / 10.0))
     cheeks *= 1.0 - smoothstep((y_lo - 1.0 - Y) / 1.0) * smoothstep((Y - y_uo) / 1.0) * (ax < 26)
     return np.maximum(np.maximum(moustache, chin), cheeks)
 
@@ -851,13 +851,11 @@ def build_face(name: str = "face", collection=None, seed: int | None = None,
     return rig
 
 
-#: iBUG outline points found per view (the others are fixed vertices: the chin, 5-11, whose
-#: outline is the jaw's edge against the neck, not a silhouette against the background)
+#: iBUG outline points found per view (the others are fixed vertices: the jaw and chin, 5-11,
+#: whose outline is the jaw's edge against the neck, not a silhouette against the background)
 OUTLINE_MARCHING = (0, 1, 2, 3, 4, 12, 13, 14, 15, 16)
 OUTLINE_BAND_MM = 2.5  # half-width of a cross-section's band of vertices
 OUTLINE_MIN_Z = -62.0  # the face, not the ear or the back of the head
-
-
 OUTLINE_CENTRE = np.array([0.0, -45.0])  # (x, y) mm: the cheeks' rays start here
 OUTLINE_TOP_Y = 1.0  # points 0 and 16 at the height of the outer eye corners
 OUTLINE_CHEEKS = (0, 1, 2, 3, 13, 14, 15, 16)  # on the cheeks' silhouette (the rest: jaw, chin)

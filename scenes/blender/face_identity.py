@@ -1,4 +1,5 @@
-"""The geometry of an identity: a smooth warp of the built-in face's head frame (numpy only).
+"""The geometry of an identity: a smooth warp of the built-in face's head frame (numpy only,
+no bpy).
 
     warp = IdentityWarp(identity)          # facemanifold.identity.Identity
     P2 = warp(P)                           # (n, 3) head-frame mm -> (n, 3)
@@ -20,14 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from scenes.blender.face_rig import smoothstep as _s
+
 EYE_CENTRES = {1.0: np.array([32.0, 0.0, 0.0]), -1.0: np.array([-32.0, 0.0, 0.0])}
 EYE_RIGID_MM = 14.2  # within this of an eyeball centre the warp is the eye's similarity
 EYE_BLEND_MM = 8.0  # ... blended into the face's fields over this much further
-
-
-def _s(t):
-    t = np.clip(t, 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
 
 
 def _g(u):
@@ -62,7 +60,7 @@ class IdentityWarp:
         self.v = {k: float(v) for k, v in identity.as_dict().items()
                   if isinstance(v, int | float) and not isinstance(v, bool)}
         self.eye_scale = 1.0 + self.v["eye_size"]
-        self._detail = _detail_bumps(int(self.v.get("shape_seed", 0)), self.v.get("shape_detail", 0.0))
+        self._detail = _detail_bumps(int(self.v["shape_seed"]), self.v["shape_detail"])
         self.eye_centre = {s: self._fields(c[None])[0] for s, c in EYE_CENTRES.items()}
         self._eye_rot = {s: _rz(s * self.v["eye_tilt"]) for s in EYE_CENTRES}
 

@@ -644,9 +644,11 @@ class JobScene:
     markers: list  # test-mode markers at the 68 landmarks (empty unless --markers)
     occluders: OccluderGeometry  # everything that can hide a landmark
     idx68: np.ndarray  # (68,) skin vertex of each iBUG-68 landmark (the 42 are rows IBUG68_INDICES)
-    # outline landmarks found per view: iBUG index -> (candidate skin vertices, outward
-    # direction in the head frame); None: every landmark is its fixed vertex (imported faces)
-    contour: dict | None = None
+    # outline landmarks found per view: (iBUG index, rows of its candidates in the skin read
+    # after the 68, outward direction in the head frame), one per point; empty: every
+    # landmark is its fixed vertex (imported faces)
+    outline: tuple = ()
+    read_idx: np.ndarray | None = None  # skin vertices read per frame: idx68, then candidates
 
     @property
     def moving(self) -> list:
@@ -714,10 +716,15 @@ def set_up_scene(spec: SceneSpec, *, markers: bool, marker_radius_mm: float,
                 ob.cycles.use_motion_blur = True
                 ob.cycles.use_deform_motion = True
                 ob.cycles.motion_steps = MOTION_STEPS
+    outline, read_idx, start = [], [idx68], 0
+    for k, (rows, outward) in sorted((getattr(rig, "outline_candidates", None) or {}).items()):
+        outline.append((k, slice(start, start + len(rows)), outward))
+        read_idx.append(rows)
+        start += len(rows)
     return JobScene(scene=scene, rig=rig, K=K, cam_pos_m=np.array(cam.matrix_world.translation),
                     lights=lights, occluder=occluder, markers=marker_obs,
                     occluders=OccluderGeometry(list(rig.objects) + [occluder]), idx68=idx68,
-                    contour=getattr(rig, "outline_candidates", None))
+                    outline=tuple(outline), read_idx=np.concatenate(read_idx))
 
 
 def neutral_shape(js: JobScene, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -746,7 +753,7 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
         js.occluder.location = cv.camera_to_world_m(occluder_mm[None], R_CAM, T_CAM)[0].tolist()
     js.scene.frame_current = f
     depsgraph = bpy.context.evaluated_depsgraph_get()  # evaluates drivers / shape keys
-    X_head = skin_points_head_mm(rig, depsgraph, js.idx68)  # (68, 3)
+    X_head, C_head = face_points_head_mm(js, depsgraph)  # (68, 3), outline candidates
     X_cam = X_head @ R.T + t
     X_world = cv.camera_to_world_m(X_cam, R_CAM, T_CAM)
     self_check_mm = 0.0
@@ -756,8 +763,8 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
         if self_check_mm > 0.05:
             raise RuntimeError(f"frame {f}: landmarks_head_mm() disagrees with the evaluated skin "
                                f"by {self_check_mm:.3f} mm (root transform not the head frame?)")
-    if js.contour:
-        X_head, X_cam = outline_landmarks(js, depsgraph, R, t, X_head, X_cam)
+    if js.outline:
+        X_head, X_cam = outline_landmarks(js, R, t, X_head, X_cam, C_head)
         X_world = cv.camera_to_world_m(X_cam, R_CAM, T_CAM)
     if js.markers:
         for m, p in zip(js.markers, X_world):
@@ -765,17 +772,9 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
         depsgraph = bpy.context.evaluated_depsgraph_get()
     V_occ, T_occ = js.occluders.camera_frame(depsgraph, R_CAM, T_CAM)
     vis = ~occluded_by_triangles(X_cam, V_occ, T_occ)
-    if js.contour:  # an outline point is seen edge-on: test the ray just past it instead
-        keys = sorted(js.contour)
-        uv = X_cam[:, :2] / X_cam[:, 2:3]  # normalised image coordinates
-        centre = uv.mean(axis=0)
-        past = []
-        for k in keys:  # outwards across the outline in the image (its neighbours' normal)
-            tang = uv[min(k + 1, 16)] - uv[max(k - 1, 0)]
-            n = np.array([tang[1], -tang[0]])
-            n *= np.sign(np.dot(n, uv[k] - centre)) / max(np.linalg.norm(n), 1e-12)
-            past.append(X_cam[k] + OUTLINE_VISIBILITY_MM * np.array([n[0], n[1], 0.0]))
-        vis[keys] = ~occluded_by_triangles(np.array(past), V_occ, T_occ)
+    if js.outline:  # an outline point is seen edge-on: test the ray just past it instead
+        keys = [k for k, _, _ in js.outline]
+        vis[keys] = ~occluded_by_triangles(past_outline(X_cam, keys), V_occ, T_occ)
     disagree = 0
     if cross_check:
         ref = visibility_raycast(js.scene, depsgraph, X_world, js.cam_pos_m,
@@ -785,26 +784,42 @@ def frame_ground_truth(js: JobScene, f: int, R: np.ndarray, t: np.ndarray,
             self_check_mm, disagree)
 
 
-def outline_landmarks(js: JobScene, depsgraph, R, t, X_head, X_cam):
-    """The face-outline landmarks of this view: each of ``js.contour``'s iBUG points on a
+def face_points_head_mm(js: JobScene, depsgraph) -> tuple[np.ndarray, np.ndarray]:
+    """(68, 3) the iBUG vertices and (m, 3) the outline's candidates (``js.outline``), head
+    frame mm, from one read of the evaluated skin."""
+    P = skin_points_head_mm(js.rig, depsgraph, js.read_idx)
+    return P[:N_IBUG68], P[N_IBUG68:]
+
+
+def past_outline(X_cam: np.ndarray, keys) -> np.ndarray:
+    """(len(keys), 3) camera mm: each outline point ``keys`` of ``X_cam`` (68, 3) moved
+    ``OUTLINE_VISIBILITY_MM`` outwards across the outline in the image (the normal of the
+    line through its neighbours, away from the 68 points' centre)."""
+    uv = X_cam[:, :2] / X_cam[:, 2:3]  # normalised image coordinates
+    centre = uv.mean(axis=0)
+    past = []
+    for k in keys:
+        tang = uv[min(k + 1, 16)] - uv[max(k - 1, 0)]
+        n = np.array([tang[1], -tang[0]])
+        n *= np.sign(np.dot(n, uv[k] - centre)) / max(np.linalg.norm(n), 1e-12)
+        past.append(X_cam[k] + OUTLINE_VISIBILITY_MM * np.array([n[0], n[1], 0.0]))
+    return np.array(past)
+
+
+def outline_landmarks(js: JobScene, R, t, X_head, X_cam, C_head):
+    """The face-outline landmarks of this view: each of ``js.outline``'s iBUG points on a
     side turned away from the camera (its outward direction points away along the line of
     sight: both sides, slightly, in a frontal view) becomes the silhouette point of its
     cross-section (``facemanifold.geometry.silhouette_point``), as annotators mark the
     outline there; on the side turned towards the camera the fixed vertex is in plain view
-    and stays ("landmark marching", Zhu et al. 2016). Returns (X_head, X_cam) (68, 3) with
-    the marched rows replaced."""
+    and stays ("landmark marching", Zhu et al. 2016). ``C_head``: the candidates
+    (``face_points_head_mm``). Returns (X_head, X_cam) (68, 3) with the marched rows
+    replaced."""
     from facemanifold.geometry import silhouette_point
 
-    keys = sorted(js.contour)
-    idx = np.concatenate([js.contour[k][0] for k in keys])
-    C_head = skin_points_head_mm(js.rig, depsgraph, idx)
     C_cam = C_head @ R.T + t
     X_head, X_cam = X_head.copy(), X_cam.copy()
-    start = 0
-    for k in keys:
-        rows, outward = js.contour[k]
-        sl = slice(start, start + len(rows))
-        start += len(rows)
+    for k, sl, outward in js.outline:
         if np.dot(R @ outward, X_cam[k]) < 0.0:  # turned towards the camera
             continue
         i = silhouette_point(C_cam[sl], X_cam[k], R @ outward, js.K)
@@ -835,11 +850,10 @@ def key_motion(js: JobScene, spec: SceneSpec, f: int) -> None:
     for k in range(len(times) if js.markers else 0):  # the markers follow the skin
         rig.root.matrix_world = _root_matrix(R[k], t[k])
         rig.set_activations({e: float(act[k, i]) for i, e in enumerate(EXPRESSIONS)})
-        depsgraph = bpy.context.evaluated_depsgraph_get()
-        X = skin_points_head_mm(rig, depsgraph, js.idx68)
+        X, C = face_points_head_mm(js, bpy.context.evaluated_depsgraph_get())
         X_cam = X @ R[k].T + t[k]
-        if js.contour:  # the outline as the ground truth has it at that time
-            X, X_cam = outline_landmarks(js, depsgraph, R[k], t[k], X, X_cam)
+        if js.outline:  # the outline as the ground truth has it at that time
+            X, X_cam = outline_landmarks(js, R[k], t[k], X, X_cam, C)
         marker_world.append(cv.camera_to_world_m(X_cam, R_CAM, T_CAM))
     euler = None
     for k, tau in enumerate(times):
